@@ -1,0 +1,56 @@
+"""The ``vecloc`` command line: parses, calls, and turns known errors into one line and exit code 1.
+
+Sub-commands are found through the ``vecloc.commands`` entry-point group: each entry names a
+module with ``register(subparsers)``, which adds its parser and sets ``func`` to a callable
+taking the parsed arguments and returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from importlib.metadata import entry_points
+
+from vecloc.errors import VeclocError
+
+__all__ = ["main"]
+
+
+def _register_all(sub: argparse._SubParsersAction) -> None:
+    seen = set()
+    for ep in sorted(entry_points(group="vecloc.commands"), key=lambda e: e.name):
+        if ep.value in seen:
+            continue
+        seen.add(ep.value)
+        try:
+            module = importlib.import_module(ep.value)
+        except ModuleNotFoundError as err:
+            if err.name and ep.value.startswith(err.name):
+                continue  # a command whose module is not part of this installation
+            raise
+        module.register(sub)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="vecloc", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _register_all(sub)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"
+    )
+    try:
+        return int(args.func(args) or 0)
+    except VeclocError as err:
+        print(f"vecloc: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("vecloc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Parameters of every stage: one frozen dataclass per stage, nested in :class:`LocalizerParams`.
+
+Every field carries a unit, a default and a valid range in its metadata. Values are validated on
+construction: an out-of-range value raises :class:`~vecloc.errors.ParameterError`, it is never
+clamped. The same metadata drives the dashboard's sliders (:func:`field_specs`), so names and
+ranges cannot drift between the core, the files and the GUI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vecloc.errors import ParameterError
+
+__all__ = [
+    "EstimationParams",
+    "FieldSpec",
+    "LocalizerParams",
+    "MatchingParams",
+    "MotionParams",
+    "SegmentationParams",
+    "field_specs",
+    "load_params",
+    "save_params",
+]
+
+
+def _p(default: float | int | bool, unit: str, lo: float, hi: float, doc: str, step: float | None = None):
+    """A parameter field: default, unit, closed valid range [lo, hi] and a one-line doc."""
+    return field(default=default, metadata={"unit": unit, "min": lo, "max": hi, "doc": doc, "step": step})
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """What a GUI or a file needs to know about one parameter."""
+
+    stage: str
+    name: str
+    default: float | int | bool
+    unit: str
+    min: float
+    max: float
+    doc: str
+    step: float | None
+    kind: type
+
+
+class _Validated:
+    """Mixin: check every field against its metadata after construction."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            kind = type(f.default)
+            if kind is bool:
+                if not isinstance(value, bool):
+                    raise ParameterError(f"{type(self).__name__}.{f.name} must be true or false, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ParameterError(f"{type(self).__name__}.{f.name} must be a number, got {value!r}")
+            if kind is int and not float(value).is_integer():
+                raise ParameterError(f"{type(self).__name__}.{f.name} must be an integer, got {value!r}")
+            lo, hi = f.metadata["min"], f.metadata["max"]
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ParameterError(
+                    f"{type(self).__name__}.{f.name} = {value!r} {f.metadata['unit']} is outside [{lo}, {hi}]"
+                )
+            if kind is int:
+                object.__setattr__(self, f.name, int(value))
+            else:
+                object.__setattr__(self, f.name, float(value))
+
+
+@dataclass(frozen=True)
+class SegmentationParams(_Validated):
+    """Step 1, vector extraction (paper Sec. 2.2 and Appendix A1)."""
+
+    max_gap_m: float = _p(
+        0.25, "m", 0.01, 2.0, "delta_d: largest distance between consecutive points of a vector", 0.01
+    )
+    max_seed_sigma_m: float = _p(
+        0.02, "m", 0.0005, 0.5, "sqrt(delta_sigma2): largest point std-dev of a 3-point seed", 0.0005
+    )
+    max_point_line_m: float = _p(0.04, "m", 0.001, 0.5, "largest distance of a new point to the growing line", 0.001)
+    min_points: int = _p(6, "points", 3, 100, "fewest scan points in a vector", 1)
+    min_length_m: float = _p(0.15, "m", 0.0, 5.0, "shortest vector kept", 0.01)
+    min_range_m: float = _p(0.05, "m", 0.0, 5.0, "readings at or below this are no-returns", 0.01)
+    max_range_m: float = _p(7.9, "m", 0.5, 80.0, "readings at or above this are no-returns (LMS200 8 m mode)", 0.1)
+    range_sigma_m: float = _p(
+        0.01, "m", 0.0001, 0.5, "sensor range noise (std-dev), floor of the point variance", 0.0005
+    )
+    split_merge_split_m: float = _p(
+        0.04, "m", 0.001, 0.5, "split-and-merge: split while a point is this far from the chord", 0.001
+    )
+    split_merge_merge_rad: float = _p(
+        0.035, "rad", 0.0, 0.5, "split-and-merge: merge neighbours whose directions differ less", 0.001
+    )
+
+
+@dataclass(frozen=True)
+class MatchingParams(_Validated):
+    """Step 2, vector matching (paper Sec. 2.3, Table 4)."""
+
+    odom_error_x_m: float = _p(0.3, "m", 0.0, 10.0, "delta_x^psi: odometry error bound along the robot's x", 0.01)
+    odom_error_y_m: float = _p(0.3, "m", 0.0, 10.0, "delta_y^psi: odometry error bound along the robot's y", 0.01)
+    odom_error_phi_rad: float = _p(0.1, "rad", 0.0, 1.5, "delta_phi^psi: odometry heading error bound", 0.005)
+    max_angle_rad: float = _p(0.2, "rad", 0.0, 1.5, "direction gate between a scan vector and a map vector", 0.005)
+    max_distance_m: float = _p(0.3, "m", 0.001, 5.0, "gate on sqrt(dist^2(s, m)) of eq. 7 (both end points)", 0.005)
+    refine_distance_m: float = _p(
+        0.08, "m", 0.0, 5.0, "second pass at the first estimate: tighter distance gate (0: one pass)", 0.005
+    )
+
+
+@dataclass(frozen=True)
+class EstimationParams(_Validated):
+    """Step 3, pose estimation (paper Sec. 2.4, eq. 9-29)."""
+
+    min_matches: int = _p(2, "pairs", 1, 50, "fewest matched pairs for a correction", 1)
+    min_sigma_m: float = _p(0.002, "m", 1e-5, 0.5, "floor of sigma_k in the weight N_k l_k / sigma_k", 0.0005)
+    singular_ratio: float = _p(1e-4, "1", 0.0, 0.5, "C is singular when lambda_min / lambda_max is below this", 1e-5)
+    map_sigma_m: float = _p(0.01, "m", 0.0, 1.0, "std-dev of a map vector's position (P_m of eq. 29)", 0.001)
+    max_residual_m: float = _p(
+        0.1, "m", 0.001, 5.0, "a pair whose RMS end-point residual exceeds this is dropped", 0.005
+    )
+    max_correction_m: float = _p(1.0, "m", 0.01, 20.0, "a correction larger than this is rejected", 0.01)
+    max_correction_rad: float = _p(0.35, "rad", 0.001, 1.5, "a heading correction larger than this is rejected", 0.005)
+    gate_sigma: float = _p(
+        6.0, "sigma", 0.0, 100.0, "reject when the innovation exceeds this Mahalanobis distance (0: off)", 0.1
+    )
+
+
+@dataclass(frozen=True)
+class MotionParams(_Validated):
+    """Prediction from odometry increments: std-devs grow with the distance and turn driven."""
+
+    trans_per_trans: float = _p(0.1, "m/m", 0.0, 2.0, "translation std-dev per metre driven", 0.005)
+    trans_per_rot: float = _p(0.02, "m/rad", 0.0, 2.0, "translation std-dev per radian turned", 0.005)
+    rot_per_trans: float = _p(0.3, "rad/m", 0.0, 5.0, "heading std-dev per metre driven", 0.005)
+    rot_per_rot: float = _p(0.1, "rad/rad", 0.0, 2.0, "heading std-dev per radian turned", 0.005)
+    lateral_per_trans: float = _p(0.02, "m/m", 0.0, 2.0, "sideways std-dev per metre driven (slip)", 0.005)
+    initial_sigma_xy_m: float = _p(0.05, "m", 0.0, 10.0, "initial position std-dev", 0.005)
+    initial_sigma_theta_rad: float = _p(0.02, "rad", 0.0, 3.2, "initial heading std-dev", 0.005)
+
+
+@dataclass(frozen=True)
+class LocalizerParams:
+    """Every stage's parameters in one set; loads from and saves to JSON or TOML files."""
+
+    segmentation: SegmentationParams = field(default_factory=SegmentationParams)
+    matching: MatchingParams = field(default_factory=MatchingParams)
+    estimation: EstimationParams = field(default_factory=EstimationParams)
+    motion: MotionParams = field(default_factory=MotionParams)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LocalizerParams:
+        """Build from a (possibly partial) nested dict; unknown names are an error, not ignored."""
+        if not isinstance(data, dict):
+            raise ParameterError("a parameter set must be a mapping of stage -> {name: value}")
+        stages = {f.name: f.type for f in dataclasses.fields(cls)}
+        unknown = set(data) - set(stages)
+        if unknown:
+            raise ParameterError(f"unknown parameter stage(s): {', '.join(sorted(unknown))}")
+        built = {}
+        for stage, stage_cls in _STAGES.items():
+            values = data.get(stage, {})
+            if not isinstance(values, dict):
+                raise ParameterError(f"stage {stage!r} must be a mapping of name -> value")
+            names = {f.name for f in dataclasses.fields(stage_cls)}
+            bad = set(values) - names
+            if bad:
+                raise ParameterError(f"unknown parameter(s) in {stage}: {', '.join(sorted(bad))}")
+            built[stage] = stage_cls(**values)
+        return cls(**built)
+
+    def replace(self, stage: str, **values: Any) -> LocalizerParams:
+        """A copy with some fields of one stage changed (validated)."""
+        if stage not in _STAGES:
+            raise ParameterError(f"unknown parameter stage {stage!r}")
+        return dataclasses.replace(self, **{stage: dataclasses.replace(getattr(self, stage), **values)})
+
+
+_STAGES: dict[str, type] = {
+    "segmentation": SegmentationParams,
+    "matching": MatchingParams,
+    "estimation": EstimationParams,
+    "motion": MotionParams,
+}
+
+
+def field_specs() -> list[FieldSpec]:
+    """Every parameter of every stage, in declaration order, with unit, range and doc."""
+    specs = []
+    for stage, stage_cls in _STAGES.items():
+        for f in dataclasses.fields(stage_cls):
+            m = f.metadata
+            specs.append(
+                FieldSpec(stage, f.name, f.default, m["unit"], m["min"], m["max"], m["doc"], m["step"], type(f.default))
+            )
+    return specs
+
+
+def load_params(path: str | os.PathLike[str]) -> LocalizerParams:
+    """Read a parameter set from a ``.json`` or ``.toml`` file (missing fields take defaults)."""
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+    except OSError as err:
+        raise ParameterError(f"cannot read parameter file {p}: {err.strerror}") from err
+    try:
+        data = tomllib.loads(text.decode()) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ParameterError(f"parameter file {p} is not valid {p.suffix.lstrip('.') or 'JSON'}: {err}") from err
+    return LocalizerParams.from_dict(data)
+
+
+def save_params(params: LocalizerParams, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
+    """Write a parameter set as JSON, atomically; an existing file is kept unless ``overwrite``."""
+    p = Path(path)
+    if p.exists() and not overwrite:
+        raise ParameterError(f"{p} exists; pass overwrite=True to replace it")
+    fd, tmp = tempfile.mkstemp(dir=p.parent or ".", prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(params.to_dict(), fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

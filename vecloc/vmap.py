@@ -1,0 +1,229 @@
+"""The vector map (paper Sec. 2.1): directed segments q1 -> q2 with free space on their left.
+
+A :class:`VectorMap` is immutable. Derived quantities (direction, unit normal pointing to the
+free side, line offset rho, spatial index) are computed once, on first use. Maps load from the
+project's JSON format or from DXF (:mod:`vecloc.dxf`), see :func:`load_map`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from vecloc.errors import MapError
+from vecloc.spatial import GridIndex, build_grid_index
+
+__all__ = ["MAP_FORMAT", "MapProblem", "VectorMap", "load_map", "save_map"]
+
+MAP_FORMAT = "vecloc-map"
+MAP_VERSION = 1
+
+
+@dataclass(frozen=True)
+class MapProblem:
+    """One finding of :meth:`VectorMap.problems` (kind: zero_length, non_finite, duplicate, ...)."""
+
+    kind: str
+    index: int
+    detail: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.kind} at vector {self.index}" + (f": {self.detail}" if self.detail else "")
+
+
+@dataclass(frozen=True, eq=False)
+class VectorMap:
+    """Directed map vectors: ``start_xy[i] -> end_xy[i]`` [m], (M, 2) each, map frame.
+
+    ``layer_ids[i]`` indexes ``layer_names``; ``meta`` holds provenance (source file, units, ...).
+    """
+
+    start_xy: np.ndarray
+    end_xy: np.ndarray
+    layer_ids: np.ndarray | None = None
+    layer_names: tuple[str, ...] = ("0",)
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        s = np.ascontiguousarray(np.asarray(self.start_xy, np.float64).reshape(-1, 2))
+        e = np.ascontiguousarray(np.asarray(self.end_xy, np.float64).reshape(-1, 2))
+        if s.shape != e.shape:
+            raise MapError(f"map start points {s.shape} and end points {e.shape} differ in shape")
+        ids = np.zeros(s.shape[0], np.int32) if self.layer_ids is None else np.asarray(self.layer_ids, np.int32)
+        if ids.shape != (s.shape[0],):
+            raise MapError("layer_ids must have one entry per vector")
+        if ids.size and (ids.min() < 0 or ids.max() >= len(self.layer_names)):
+            raise MapError("layer_ids refer to a layer name that does not exist")
+        s.setflags(write=False)
+        e.setflags(write=False)
+        ids.setflags(write=False)
+        object.__setattr__(self, "start_xy", s)
+        object.__setattr__(self, "end_xy", e)
+        object.__setattr__(self, "layer_ids", ids)
+        object.__setattr__(self, "layer_names", tuple(self.layer_names))
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_segments(cls, segments, *, layer_ids=None, layer_names=("0",), meta=None, drop_invalid=False) -> VectorMap:
+        """From an (M, 4) array of ``x1, y1, x2, y2``. Invalid vectors raise, or are dropped."""
+        seg = np.asarray(segments, np.float64).reshape(-1, 4)
+        vm = cls(seg[:, :2], seg[:, 2:], layer_ids, layer_names, dict(meta or {}))
+        bad = [p for p in vm.problems() if p.kind in ("non_finite", "zero_length", "duplicate")]
+        if bad and not drop_invalid:
+            raise MapError(f"{len(bad)} invalid vector(s), first: {bad[0]}")
+        if bad:
+            keep = np.ones(len(vm), bool)
+            keep[[p.index for p in bad]] = False
+            vm = vm.subset(keep)
+            vm.meta["dropped"] = [str(p) for p in bad]
+        return vm
+
+    def subset(self, keep: np.ndarray) -> VectorMap:
+        """A map of the vectors selected by a boolean mask or an index array."""
+        return VectorMap(
+            self.start_xy[keep], self.end_xy[keep], self.layer_ids[keep], self.layer_names, dict(self.meta)
+        )
+
+    # -- derived ------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.start_xy.shape[0])
+
+    @property
+    def segments(self) -> np.ndarray:
+        """(M, 4) ``x1, y1, x2, y2``."""
+        return np.hstack([self.start_xy, self.end_xy])
+
+    @cached_property
+    def lengths_m(self) -> np.ndarray:
+        d = self.end_xy - self.start_xy
+        return np.hypot(d[:, 0], d[:, 1])
+
+    @cached_property
+    def directions_rad(self) -> np.ndarray:
+        """Direction of each vector q1 -> q2 [rad]."""
+        d = self.end_xy - self.start_xy
+        return np.arctan2(d[:, 1], d[:, 0])
+
+    @cached_property
+    def normal_theta_rad(self) -> np.ndarray:
+        """Angle of the unit normal pointing to the vector's left (free space) [rad]."""
+        return self.directions_rad + np.pi / 2
+
+    @cached_property
+    def index(self) -> GridIndex:
+        return build_grid_index(self.start_xy, self.end_xy)
+
+    @cached_property
+    def bbox_m(self) -> tuple[float, float, float, float]:
+        if len(self) == 0:
+            return (0.0, 0.0, 0.0, 0.0)
+        pts = np.vstack([self.start_xy, self.end_xy])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+    def problems(self, *, tol_m: float = 1e-6) -> list[MapProblem]:
+        """Zero-length, non-finite and duplicate vectors (same end points, same direction)."""
+        out: list[MapProblem] = []
+        seg = self.segments
+        finite = np.isfinite(seg).all(axis=1)
+        for i in np.flatnonzero(~finite):
+            out.append(MapProblem("non_finite", int(i)))
+        with np.errstate(invalid="ignore"):
+            short = finite & (self.lengths_m <= tol_m)
+        for i in np.flatnonzero(short):
+            out.append(MapProblem("zero_length", int(i)))
+        ok = finite & ~short
+        if ok.any():
+            keys = np.round(seg[ok] / max(tol_m, 1e-9)).astype(np.int64)
+            _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+            ids = np.flatnonzero(ok)
+            inverse = inverse.reshape(-1)
+            for k in range(ids.shape[0]):
+                if first[inverse[k]] != k:
+                    out.append(MapProblem("duplicate", int(ids[k]), f"same as vector {int(ids[first[inverse[k]]])}"))
+        return out
+
+    # -- JSON -----------------------------------------------------------------------------------
+    def to_json_dict(self) -> dict:
+        return {
+            "format": MAP_FORMAT,
+            "version": MAP_VERSION,
+            "units": "m",
+            "layers": list(self.layer_names),
+            "vectors": [
+                [float(a), float(b), float(c), float(d), int(li)]
+                for (a, b, c, d), li in zip(self.segments.tolist(), self.layer_ids.tolist(), strict=True)
+            ],
+            "meta": {k: v for k, v in self.meta.items() if isinstance(v, str | int | float | bool | list | dict)},
+        }
+
+    @classmethod
+    def from_json_dict(cls, data: dict, *, drop_invalid: bool = False) -> VectorMap:
+        if not isinstance(data, dict) or data.get("format") != MAP_FORMAT:
+            raise MapError(f"not a {MAP_FORMAT} JSON document")
+        if int(data.get("version", 0)) > MAP_VERSION:
+            raise MapError(f"map format version {data.get('version')} is newer than this vecloc ({MAP_VERSION})")
+        rows = data.get("vectors")
+        layers = tuple(data.get("layers") or ("0",))
+        if not isinstance(rows, list):
+            raise MapError("map JSON has no 'vectors' list")
+        seg = np.zeros((len(rows), 4))
+        ids = np.zeros(len(rows), np.int32)
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) not in (4, 5):
+                raise MapError(f"map vector {i} must be [x1, y1, x2, y2] or [x1, y1, x2, y2, layer]")
+            try:
+                seg[i] = [float(v) for v in row[:4]]
+                ids[i] = int(row[4]) if len(row) == 5 else 0
+            except (TypeError, ValueError) as err:
+                raise MapError(f"map vector {i} holds a value that is not a number") from err
+        return cls.from_segments(
+            seg, layer_ids=ids, layer_names=layers, meta=data.get("meta") or {}, drop_invalid=drop_invalid
+        )
+
+
+def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
+    """Load a map from ``.json`` (vecloc format) or ``.dxf`` (see :func:`vecloc.dxf.read_dxf`)."""
+    p = Path(path)
+    if not p.is_file():
+        raise MapError(f"map file {p} does not exist" if not p.exists() else f"map path {p} is not a file")
+    if p.suffix.lower() == ".dxf":
+        from vecloc.dxf import read_dxf
+
+        return read_dxf(p, **dxf_options)
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise MapError(f"map file {p} is not readable JSON: {err}") from err
+    vm = VectorMap.from_json_dict(data, drop_invalid=True)
+    if len(vm) == 0:
+        raise MapError(f"map file {p} holds no valid vectors")
+    vm.meta.setdefault("source", str(p))
+    return vm
+
+
+def save_map(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
+    """Write a map as ``.json`` or ``.dxf``, atomically (temp file + rename); never over a file unless asked."""
+    p = Path(path)
+    if p.exists() and not overwrite:
+        raise MapError(f"{p} exists; refusing to overwrite it (use --force)")
+    if p.suffix.lower() == ".dxf":
+        from vecloc.dxf import write_dxf
+
+        write_dxf(vm, p, overwrite=overwrite)
+        return
+    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(vm.to_json_dict(), fh)
+            fh.write("\n")
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
