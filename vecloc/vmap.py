@@ -111,6 +111,12 @@ class VectorMap:
         return np.arctan2(d[:, 1], d[:, 0])
 
     @cached_property
+    def unit_directions(self) -> np.ndarray:
+        """(M, 2) unit vectors q1 -> q2."""
+        d = self.end_xy - self.start_xy
+        return np.ascontiguousarray(d / np.maximum(self.lengths_m, 1e-300)[:, None])
+
+    @cached_property
     def normal_theta_rad(self) -> np.ndarray:
         """Angle of the unit normal pointing to the vector's left (free space) [rad]."""
         return self.directions_rad + np.pi / 2

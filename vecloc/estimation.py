@@ -1,0 +1,331 @@
+"""Step 3: pose estimation from matched vector pairs (paper Sec. 2.4, eq. 9-29).
+
+Everything is expressed about the odometry-predicted robot position p0, with axes parallel to
+the map (NOTES.md): a scan end point r' (map frame, relative to p0) is moved to R(phi) r' + T,
+and the corrected pose is (p0 + T, theta0 + phi). The cost (eq. 9, 12)
+
+    E(Phi, T) = sum_k N_k l_k / sigma_k sum_j (Theta_k^T (Delta_kj Phi + T) - rho'_k)^2
+
+is minimised in closed form: T = C^-1 (V - B Phi) (eq. 18) turns it into a quadratic in
+Phi = (cos phi, sin phi) on the unit circle (eq. 19), whose stationary points are the roots of a
+quartic in sin phi (eq. 22-23). When all matched vectors are parallel C is singular (eq. 24-28):
+the same construction with the pseudo-inverse of C keeps the odometry prediction along the
+vectors (the minimum-norm T, eq. 28) and corrects only across them and in heading.
+The covariance follows eq. 29 (implicit function theorem on h = dE/d(x, y, phi)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from vecloc.errors import EstimationError
+from vecloc.params import EstimationParams
+
+__all__ = ["PoseEstimate", "estimate_pose", "pose_cost"]
+
+
+@dataclass(frozen=True, eq=False)
+class PoseEstimate:
+    """The correction found by :func:`estimate_pose`.
+
+    ``pose``: corrected (x [m], y [m], theta [rad]) in the map frame. ``correction``: (dx, dy, dphi)
+    from the predicted pose. ``cov``: (3, 3) covariance of the pose (eq. 29); in the singular case
+    it is zero along the unobserved direction, which ``observable`` (k, 3) excludes: the rows span
+    the directions the scan constrains (3 rows, or 2 when singular). ``residual_rms_m``: per pair,
+    RMS of the two end-point residuals v_kj. ``cost``: E at the optimum (eq. 9, eta = 1).
+    """
+
+    pose: np.ndarray
+    correction: np.ndarray
+    cov: np.ndarray
+    observable: np.ndarray
+    singular: bool
+    ok: bool
+    residual_rms_m: np.ndarray
+    cost: float
+    n_roots: int
+
+
+@nb.njit(cache=True)
+def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
+    """rel: (N, 2, 2) end points relative to p0; nrm: (N, 2) map unit normals; rho: (N,) map
+    offsets relative to p0; w: (N,) weights; pcov: (N, 2, 2, 2) end-point covariances."""
+    n_pairs = rel.shape[0]
+    a = np.zeros((2, 2))
+    b = np.zeros((2, 2))
+    cm = np.zeros((2, 2))
+    u = np.zeros(2)
+    v = np.zeros(2)
+    tau = 0.0
+    # eq. 13 (the factor 2 of C, V and tau is the sum over the two end points j)
+    for k in range(n_pairs):
+        nx = nrm[k, 0]
+        ny = nrm[k, 1]
+        for j in range(2):
+            x = rel[k, j, 0]
+            y = rel[k, j, 1]
+            # Theta_k^T Delta_kj = (nx x + ny y, -nx y + ny x)
+            g0 = nx * x + ny * y
+            g1 = -nx * y + ny * x
+            a[0, 0] += w[k] * g0 * g0
+            a[0, 1] += w[k] * g0 * g1
+            a[1, 1] += w[k] * g1 * g1
+            b[0, 0] += w[k] * nx * g0
+            b[0, 1] += w[k] * nx * g1
+            b[1, 0] += w[k] * ny * g0
+            b[1, 1] += w[k] * ny * g1
+            cm[0, 0] += w[k] * nx * nx
+            cm[0, 1] += w[k] * nx * ny
+            cm[1, 1] += w[k] * ny * ny
+            u[0] += w[k] * rho[k] * g0
+            u[1] += w[k] * rho[k] * g1
+            v[0] += w[k] * rho[k] * nx
+            v[1] += w[k] * rho[k] * ny
+            tau += w[k] * rho[k] * rho[k]
+    a[1, 0] = a[0, 1]
+    cm[1, 0] = cm[0, 1]
+    # eigen-decomposition of the symmetric 2x2 C
+    tr = cm[0, 0] + cm[1, 1]
+    det = cm[0, 0] * cm[1, 1] - cm[0, 1] * cm[0, 1]
+    disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+    lmax = tr / 2.0 + disc
+    lmin = tr / 2.0 - disc
+    cinv = np.zeros((2, 2))
+    singular = lmin <= singular_ratio * lmax
+    # unit eigenvector of lmax: the common normal of the vectors when singular
+    if abs(cm[0, 1]) > 1e-300 * max(lmax, 1e-300):
+        ex = lmax - cm[1, 1]
+        ey = cm[0, 1]
+    elif cm[0, 0] >= cm[1, 1]:
+        ex = 1.0
+        ey = 0.0
+    else:
+        ex = 0.0
+        ey = 1.0
+    en = math.hypot(ex, ey)
+    ex /= en
+    ey /= en
+    if singular:
+        # pseudo-inverse: T only across the vectors (eq. 27-28, minimum-norm T)
+        cinv[0, 0] = ex * ex / lmax
+        cinv[0, 1] = ex * ey / lmax
+        cinv[1, 1] = ey * ey / lmax
+        cinv[1, 0] = cinv[0, 1]
+    else:
+        cinv[0, 0] = cm[1, 1] / det
+        cinv[1, 1] = cm[0, 0] / det
+        cinv[0, 1] = -cm[0, 1] / det
+        cinv[1, 0] = -cm[0, 1] / det
+    # eq. 19: P = A - B^T C^-1 B, W = B^T C^-1 V - U
+    btc = b.T @ cinv
+    p = a - btc @ b
+    wv = btc @ v - u
+    p1 = p[0, 0]
+    p2 = p[1, 1]
+    p3 = 0.5 * (p[0, 1] + p[1, 0])
+    w1 = wv[0]
+    w2 = wv[1]
+    # eq. 23: the quartic in sin(phi)
+    k4 = (p1 - p2) ** 2 + 4.0 * p3 * p3
+    k3 = -2.0 * (p1 - p2) * w2 + 4.0 * p3 * w1
+    k2 = w1 * w1 + w2 * w2 - k4
+    k1 = 2.0 * (p1 - p2) * w2 - 2.0 * p3 * w1
+    k0 = p3 * p3 - w2 * w2
+    scale = max(abs(k4), abs(k3), abs(k2), abs(k1), abs(k0), 1e-300)
+    cands = np.empty(5)
+    n_c = 0
+    if abs(k4) > 1e-12 * scale:
+        comp = np.zeros((4, 4), dtype=np.complex128)
+        comp[0, 0] = -k3 / k4
+        comp[0, 1] = -k2 / k4
+        comp[0, 2] = -k1 / k4
+        comp[0, 3] = -k0 / k4
+        comp[1, 0] = 1.0
+        comp[2, 1] = 1.0
+        comp[3, 2] = 1.0
+        roots = np.linalg.eigvals(comp)
+        for r in roots:
+            if abs(r.imag) < 1e-6 and abs(r.real) <= 1.0 + 1e-9:
+                cands[n_c] = math.asin(min(1.0, max(-1.0, r.real)))
+                n_c += 1
+    # P isotropic (k4 = 0): the cost on the circle is 2 W^T Phi, minimised by Phi = -W / |W|
+    if math.hypot(w1, w2) > 0.0:
+        cands[n_c] = math.atan2(-w2, -w1)
+        n_c += 1
+    best_phi = 0.0
+    best_cost = np.inf
+    n_valid = 0
+    for ci in range(n_c):
+        phi = cands[ci]
+        # only |phi| < pi/2 (cos phi > 0): the squared quartic's other roots flip the pose by pi
+        if math.cos(phi) <= 0.0:
+            continue
+        # polish on eq. 22 with Newton steps (the quartic's roots lose digits when squared)
+        for _ in range(3):
+            c = math.cos(phi)
+            s = math.sin(phi)
+            f = p3 * (c * c - s * s) + (p2 - p1) * c * s + w2 * c - w1 * s
+            df = -4.0 * p3 * c * s + (p2 - p1) * (c * c - s * s) - w2 * s - w1 * c
+            if df == 0.0:
+                break
+            phi -= f / df
+        c = math.cos(phi)
+        s = math.sin(phi)
+        f = p3 * (c * c - s * s) + (p2 - p1) * c * s + w2 * c - w1 * s
+        if c <= 0.0 or abs(f) > 1e-6 * (abs(p1) + abs(p2) + abs(p3) + abs(w1) + abs(w2) + 1e-300):
+            continue
+        n_valid += 1
+        cost = p1 * c * c + 2.0 * p3 * c * s + p2 * s * s + 2.0 * (w1 * c + w2 * s)
+        if cost < best_cost:
+            best_cost = cost
+            best_phi = phi
+    c = math.cos(best_phi)
+    s = math.sin(best_phi)
+    # eq. 18: T = C^-1 (V - B Phi)
+    r0 = v[0] - (b[0, 0] * c + b[0, 1] * s)
+    r1 = v[1] - (b[1, 0] * c + b[1, 1] * s)
+    tx = cinv[0, 0] * r0 + cinv[0, 1] * r1
+    ty = cinv[1, 0] * r0 + cinv[1, 1] * r1
+
+    # -- residuals and eq. 29 ------------------------------------------------------------------
+    res_rms = np.empty(n_pairs)
+    h = np.zeros((3, 3))
+    sig_r = np.zeros((3, 3))
+    sig_m = np.zeros((3, 3))
+    jj_w2 = np.zeros((3, 3))
+    e_tot = 0.0
+    w_tot = 0.0
+    for k in range(n_pairs):
+        nx = nrm[k, 0]
+        ny = nrm[k, 1]
+        g_rho = np.zeros(3)
+        ss = 0.0
+        for j in range(2):
+            x = rel[k, j, 0]
+            y = rel[k, j, 1]
+            rx = c * x - s * y
+            ry = s * x + c * y
+            vk = nx * (rx + tx) + ny * (ry + ty) - rho[k]
+            ss += vk * vk
+            jac = np.array([nx, ny, -nx * ry + ny * rx])
+            for i1 in range(3):
+                for i2 in range(3):
+                    h[i1, i2] += 2.0 * w[k] * jac[i1] * jac[i2]
+                    jj_w2[i1, i2] += 4.0 * w[k] * w[k] * jac[i1] * jac[i2]
+            h[2, 2] += 2.0 * w[k] * vk * (-(nx * rx + ny * ry))
+            # dh/dr (3 x 2): 2 w (J dv/dr + e3 v dJ3/dr), dv/dr = n^T R, dJ3/dr = n^T R'
+            dvx = nx * c + ny * s
+            dvy = -nx * s + ny * c
+            d3x = -nx * s + ny * c
+            d3y = -nx * c - ny * s
+            gr = np.zeros((3, 2))
+            for i1 in range(3):
+                gr[i1, 0] = 2.0 * w[k] * jac[i1] * dvx
+                gr[i1, 1] = 2.0 * w[k] * jac[i1] * dvy
+            gr[2, 0] += 2.0 * w[k] * vk * d3x
+            gr[2, 1] += 2.0 * w[k] * vk * d3y
+            sig_r += gr @ pcov[k, j] @ gr.T
+            for i1 in range(3):
+                g_rho[i1] -= 2.0 * w[k] * jac[i1]
+        for i1 in range(3):
+            for i2 in range(3):
+                sig_m[i1, i2] += map_var * g_rho[i1] * g_rho[i2]
+        res_rms[k] = math.sqrt(ss / 2.0)
+        e_tot += w[k] * ss
+        w_tot += 2.0 * w[k]
+    # P_v: the sample variance of the residuals (weighted, with the 3 fitted parameters removed)
+    dof = 2.0 * n_pairs - 3.0
+    s2 = e_tot / w_tot * (2.0 * n_pairs) / dof if dof > 0.0 and w_tot > 0.0 else 0.0
+    sig = sig_r + sig_m + s2 * jj_w2
+    # (dh/dx)^-1 restricted to the observed directions
+    evals, evecs = np.linalg.eigh(h)
+    hinv = np.zeros((3, 3))
+    top = max(evals[2], 1e-300)
+    for i in range(3):
+        if evals[i] > 1e-9 * top:
+            hinv += np.outer(evecs[:, i], evecs[:, i]) / evals[i]
+    cov = hinv @ sig @ hinv.T
+    cov = 0.5 * (cov + cov.T)
+    return tx, ty, best_phi, cov, singular, ex, ey, res_rms, tau + best_cost, n_valid, best_cost
+
+
+def estimate_pose(
+    pose_pred,
+    scan_start_xy: np.ndarray,
+    scan_end_xy: np.ndarray,
+    start_cov: np.ndarray,
+    end_cov: np.ndarray,
+    weights: np.ndarray,
+    map_start_xy: np.ndarray,
+    map_end_xy: np.ndarray,
+    params: EstimationParams | None = None,
+) -> PoseEstimate:
+    """Closed-form pose from N matched pairs.
+
+    ``scan_start_xy``/``scan_end_xy`` (N, 2): end points of the matched scan vectors in the map
+    frame, placed by the predicted pose ``pose_pred`` = (x, y, theta); ``start_cov``/``end_cov``
+    (N, 2, 2) their covariances (map frame); ``weights`` (N,) = N_k l_k / sigma_k;
+    ``map_start_xy``/``map_end_xy`` (N, 2): the matched map vectors.
+    """
+    p = params or EstimationParams()
+    rs = np.asarray(scan_start_xy, np.float64)
+    n = rs.shape[0] if rs.ndim == 2 else -1
+    shapes = (
+        (scan_end_xy, (n, 2)),
+        (map_start_xy, (n, 2)),
+        (map_end_xy, (n, 2)),
+        (weights, (n,)),
+        (start_cov, (n, 2, 2)),
+        (end_cov, (n, 2, 2)),
+    )
+    if n < 1 or rs.shape != (n, 2) or any(np.shape(x) != s for x, s in shapes):
+        raise EstimationError("estimate_pose needs N >= 1 pairs with arrays of shapes (N,2), (N,2,2) and (N,)")
+    x0, y0, th0 = (float(v) for v in pose_pred)
+    p0 = np.array([x0, y0])
+    rel = np.empty((n, 2, 2))
+    rel[:, 0] = rs - p0
+    rel[:, 1] = np.asarray(scan_end_xy, np.float64) - p0
+    d = np.asarray(map_end_xy, np.float64) - np.asarray(map_start_xy, np.float64)
+    length = np.hypot(d[:, 0], d[:, 1])
+    if not (np.isfinite(rel).all() and np.isfinite(d).all() and (length > 0).all()):
+        raise EstimationError("estimate_pose got non-finite points or a zero-length map vector")
+    # the map line's normal (to the vector's left) and its offset from p0 (eq. 10)
+    nrm = np.empty((n, 2))
+    nrm[:, 0] = -d[:, 1] / length
+    nrm[:, 1] = d[:, 0] / length
+    rho = np.einsum("ij,ij->i", np.asarray(map_start_xy, np.float64) - p0, nrm)
+    pcov = np.empty((n, 2, 2, 2))
+    pcov[:, 0] = start_cov
+    pcov[:, 1] = end_cov
+    w = np.ascontiguousarray(weights, np.float64)
+    tx, ty, phi, cov, singular, ex, ey, res, cost, n_roots, _ = _solve(
+        rel, nrm, rho, w, pcov, p.singular_ratio, p.map_sigma_m**2
+    )
+    if singular:
+        observable = np.array([[ex, ey, 0.0], [0.0, 0.0, 1.0]])
+    else:
+        observable = np.eye(3)
+    corr = np.array([tx, ty, phi])
+    pose = np.array([x0 + tx, y0 + ty, math.atan2(math.sin(th0 + phi), math.cos(th0 + phi))])
+    ok = bool(n_roots > 0 and np.isfinite(cov).all() and np.isfinite(corr).all())
+    return PoseEstimate(pose, corr, cov, observable, bool(singular), ok, res, float(cost), int(n_roots))
+
+
+def pose_cost(correction, rel_xy: np.ndarray, nrm: np.ndarray, rho: np.ndarray, w: np.ndarray) -> float:
+    """eq. 9 (eta = 1) for a correction (tx, ty, phi): for tests and tools.
+
+    ``rel_xy`` (N, 2, 2) end points relative to p0, ``nrm`` (N, 2) map normals, ``rho`` (N,) map
+    offsets relative to p0, ``w`` (N,) weights.
+    """
+    tx, ty, phi = correction
+    c, s = math.cos(phi), math.sin(phi)
+    x = rel_xy[..., 0]
+    y = rel_xy[..., 1]
+    qx = c * x - s * y + tx
+    qy = s * x + c * y + ty
+    v = nrm[:, None, 0] * qx + nrm[:, None, 1] * qy - rho[:, None]
+    return float((w[:, None] * v * v).sum())

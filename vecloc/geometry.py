@@ -1,0 +1,42 @@
+"""Small pose helpers: SE(2) composition, wrapping, and covariance ellipses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["compose", "ellipse_xy", "relative", "wrap_angle", "yaw_to_quaternion"]
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def compose(a, b) -> tuple[float, float, float]:
+    """Pose a (+) b: b is expressed in a's frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(wrap_angle(a[2] + b[2])))
+
+
+def relative(a, b) -> tuple[float, float, float]:
+    """Pose b expressed in a's frame: a^-1 (+) b."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2])))
+
+
+def ellipse_xy(center_xy, cov_xy: np.ndarray, n_sigma: float = 3.0, n_points: int = 48) -> np.ndarray:
+    """Points (n_points, 2) of the n-sigma ellipse of a 2x2 covariance around ``center_xy``."""
+    cov = 0.5 * (np.asarray(cov_xy, np.float64) + np.asarray(cov_xy, np.float64).T)
+    evals, evecs = np.linalg.eigh(cov)
+    radii = n_sigma * np.sqrt(np.maximum(evals, 0.0))
+    t = np.linspace(0.0, 2 * np.pi, n_points)
+    circle = np.stack([np.cos(t), np.sin(t)], axis=1)
+    return np.asarray(center_xy, np.float64) + (circle * radii) @ evecs.T
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(qx, qy, qz, qw) of a rotation about z."""
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))

@@ -1,0 +1,258 @@
+"""The localizer: odometry prediction, then the paper's three steps on each scan.
+
+:func:`process_scan` is pure: given a scan, a map, parameters and the predicted pose with its
+covariance, it extracts vectors (step 1), matches them (step 2), estimates the pose (step 3) and
+fuses it with the prediction. :class:`Localizer` is the thin stateful wrapper that keeps the
+last pose, covariance and odometry reading.
+
+The fusion is a Kalman update restricted to what the scan observes: in the singular case (all
+matched vectors parallel: a plain corridor) only the offset across the vectors and the heading are
+corrected, and the covariance along the corridor keeps growing with odometry until a door,
+corner or cross wall is matched.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from vecloc.estimation import PoseEstimate, estimate_pose
+from vecloc.extraction import ScanVectors, extract_vectors
+from vecloc.geometry import relative, wrap_angle
+from vecloc.matching import Matches, candidate_box, match_vectors
+from vecloc.params import LocalizerParams, MotionParams
+from vecloc.scan import Scan, scan_points_xy
+from vecloc.vmap import VectorMap
+
+__all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "process_scan", "run_localizer"]
+
+
+class Status(str, Enum):
+    """What a scan did to the pose."""
+
+    OK = "ok"  #: full correction (x, y, theta)
+    SINGULAR = "singular"  #: all matched vectors parallel: corrected across them and in heading only
+    TOO_FEW_MATCHES = "too_few_matches"  #: prediction kept
+    REJECTED = "rejected"  #: a correction was found but failed a check; prediction kept
+
+
+@dataclass(frozen=True, eq=False)
+class StepResult:
+    """Everything one scan produced, for the caller, the dashboard and the logs."""
+
+    t: float
+    pose: np.ndarray  # (3,) x [m], y [m], theta [rad], map frame
+    cov: np.ndarray  # (3, 3)
+    predicted_pose: np.ndarray
+    predicted_cov: np.ndarray
+    status: Status
+    points_xy: np.ndarray  # (P, 2) valid scan points, robot frame
+    vectors: ScanVectors  # robot frame
+    matches: Matches  # scan_index into ``vectors``, map_index into the map
+    candidate_box: np.ndarray  # psi_G (xmin, ymin, xmax, ymax), map frame
+    estimate: PoseEstimate | None
+    reason: str = ""
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_scan_vectors(self) -> int:
+        return len(self.vectors)
+
+    @property
+    def n_matches(self) -> int:
+        return len(self.matches)
+
+
+def predict(pose, cov, delta, params: MotionParams) -> tuple[np.ndarray, np.ndarray]:
+    """Move ``pose`` by an odometry increment ``delta`` = (dx, dy, dtheta) in the robot frame.
+
+    The noise grows with the distance and the turn of the increment (std-devs per metre and per
+    radian, see :class:`MotionParams`), along the motion, sideways and in heading.
+    """
+    x, y, th = (float(v) for v in pose)
+    dx, dy, dth = (float(v) for v in delta)
+    c, s = math.cos(th), math.sin(th)
+    new = np.array([x + c * dx - s * dy, y + s * dx + c * dy, float(wrap_angle(th + dth))])
+    ds = math.hypot(dx, dy)
+    adth = abs(dth)
+    var_along = (params.trans_per_trans * ds) ** 2 + (params.trans_per_rot * adth) ** 2
+    var_side = (params.lateral_per_trans * ds) ** 2
+    var_rot = (params.rot_per_rot * adth) ** 2 + (params.rot_per_trans * ds) ** 2
+    f = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q = rot @ np.diag([var_along, var_side, var_rot]) @ rot.T
+    new_cov = f @ np.asarray(cov, np.float64) @ f.T + q
+    return new, 0.5 * (new_cov + new_cov.T)
+
+
+def _weights(vectors: ScanVectors, idx: np.ndarray, min_sigma_m: float) -> np.ndarray:
+    # eq. 9: a vector weighs N_k l_k / sigma_k
+    return vectors.n_points[idx] * vectors.length_m[idx] / np.maximum(vectors.sigma_m[idx], min_sigma_m)
+
+
+def _estimate(vm: VectorMap, vectors_map: ScanVectors, m: Matches, pose, params: LocalizerParams) -> PoseEstimate:
+    s = m.scan_index
+    return estimate_pose(
+        pose,
+        vectors_map.start_xy[s],
+        vectors_map.end_xy[s],
+        vectors_map.start_cov[s],
+        vectors_map.end_cov[s],
+        _weights(vectors_map, s, params.estimation.min_sigma_m),
+        vm.start_xy[m.map_index],
+        vm.end_xy[m.map_index],
+        params.estimation,
+    )
+
+
+def _fuse(pose_pred, cov_pred, est: PoseEstimate) -> tuple[np.ndarray, np.ndarray, float]:
+    """Kalman update with the observed part y = L xi of the correction xi; returns pose, cov, d."""
+    L = est.observable
+    xi = np.array(
+        [est.pose[0] - pose_pred[0], est.pose[1] - pose_pred[1], float(wrap_angle(est.pose[2] - pose_pred[2]))]
+    )
+    y = L @ xi
+    r = L @ est.cov @ L.T
+    s = L @ cov_pred @ L.T + r
+    try:
+        s_inv = np.linalg.inv(s)
+    except np.linalg.LinAlgError:
+        s_inv = np.linalg.pinv(s)
+    d = float(math.sqrt(max(y @ s_inv @ y, 0.0)))
+    k = cov_pred @ L.T @ s_inv
+    pose = np.asarray(pose_pred, np.float64) + k @ y
+    pose[2] = float(wrap_angle(pose[2]))
+    ikl = np.eye(3) - k @ L
+    # Joseph form: stays symmetric positive semi-definite
+    cov = ikl @ cov_pred @ ikl.T + k @ r @ k.T
+    return pose, 0.5 * (cov + cov.T), d
+
+
+def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred) -> StepResult:
+    """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status)."""
+    t0 = time.perf_counter()
+    pose_pred = np.asarray(pose_pred, np.float64)
+    cov_pred = np.asarray(cov_pred, np.float64)
+    sp, mp, ep = params.segmentation, params.matching, params.estimation
+    # Step 1: vector extraction (robot frame)
+    points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
+    vectors = extract_vectors(points, sp)
+    t1 = time.perf_counter()
+    # Step 2: candidate region psi_G and matching, in the map frame at the predicted pose
+    vectors_map = vectors.transformed(pose_pred)
+    a = scan.angles_rad
+    fov = (float(a.min()), float(a.max())) if a.size else (-math.pi / 2, math.pi / 2)
+    fov = (fov[0] + scan.sensor_offset[2], fov[1] + scan.sensor_offset[2])
+    box = candidate_box(
+        pose_pred, mp, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=fov[0], fov_max_rad=fov[1]
+    )
+    matches = match_vectors(vectors_map, vm, box, mp)
+    t2 = time.perf_counter()
+
+    def result(status: Status, pose, cov, est, reason="") -> StepResult:
+        t3 = time.perf_counter()
+        timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
+        return StepResult(
+            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, matches, box, est, reason, timings
+        )
+
+    if len(matches) < ep.min_matches:
+        return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
+    # Step 3: closed-form estimate, then a second matching pass at the estimate with a tighter
+    # gate, and one more after dropping pairs whose residual is implausible
+    est = _estimate(vm, vectors_map, matches, pose_pred, params)
+    if est.ok and mp.refine_distance_m > 0:
+        refined_vectors = vectors.transformed(est.pose)
+        refined = match_vectors(refined_vectors, vm, box, mp, max_distance_m=mp.refine_distance_m)
+        if len(refined) >= ep.min_matches:
+            est2 = _estimate(vm, refined_vectors, refined, est.pose, params)
+            if est2.ok:
+                est, matches, vectors_map = est2, refined, refined_vectors
+    if est.ok:
+        bad = est.residual_rms_m > ep.max_residual_m
+        if bad.any() and (~bad).sum() >= ep.min_matches:
+            kept = matches.subset(~bad)
+            est3 = _estimate(vm, vectors_map, kept, est.pose, params)
+            if est3.ok:
+                est, matches = est3, kept
+    if not est.ok:
+        return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
+    corr = est.pose - pose_pred
+    if math.hypot(corr[0], corr[1]) > ep.max_correction_m or abs(wrap_angle(corr[2])) > ep.max_correction_rad:
+        return result(Status.REJECTED, pose_pred, cov_pred, est, "correction too large")
+    pose, cov, d = _fuse(pose_pred, cov_pred, est)
+    if ep.gate_sigma > 0 and d > ep.gate_sigma:
+        return result(Status.REJECTED, pose_pred, cov_pred, est, f"innovation {d:.1f} sigma")
+    return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
+
+
+class Localizer:
+    """Keeps the pose, its covariance and the last odometry reading; :meth:`step` runs one scan."""
+
+    def __init__(
+        self, vector_map: VectorMap, params: LocalizerParams | None = None, init_pose=None, init_cov=None
+    ) -> None:
+        self.map = vector_map
+        self.params = params or LocalizerParams()
+        self.pose: np.ndarray | None = None
+        self.cov = np.zeros((3, 3))
+        self._last_odom: tuple[float, float, float] | None = None
+        if init_pose is not None:
+            self.reset(init_pose, init_cov)
+
+    def reset(self, pose, cov=None) -> None:
+        """Start again from ``pose`` (x, y, theta); the next scan's odometry becomes the reference."""
+        mp = self.params.motion
+        self.pose = np.asarray(pose, np.float64).copy()
+        default = np.diag([mp.initial_sigma_xy_m**2, mp.initial_sigma_xy_m**2, mp.initial_sigma_theta_rad**2])
+        self.cov = np.asarray(cov, np.float64).copy() if cov is not None else default
+        self._last_odom = None
+
+    def set_map(self, vector_map: VectorMap) -> None:
+        self.map = vector_map
+
+    def set_params(self, params: LocalizerParams) -> None:
+        self.params = params
+
+    def predict_for(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+        """The pose and covariance predicted for ``scan`` from its odometry (state unchanged)."""
+        if self.pose is None:
+            if scan.odom_pose is None:
+                from vecloc.errors import EstimationError
+
+                raise EstimationError("the localizer has no initial pose and the scan has no odometry")
+            self.reset(scan.odom_pose)
+        if scan.odom_pose is None or self._last_odom is None:
+            return self.pose.copy(), self.cov.copy()
+        delta = relative(self._last_odom, scan.odom_pose)
+        return predict(self.pose, self.cov, delta, self.params.motion)
+
+    def step(self, scan: Scan) -> StepResult:
+        """Predict from the scan's odometry, then correct with the scan."""
+        pose_pred, cov_pred = self.predict_for(scan)
+        res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
+        self.pose, self.cov = res.pose.copy(), res.cov.copy()
+        if scan.odom_pose is not None:
+            self._last_odom = tuple(float(v) for v in scan.odom_pose)
+        return res
+
+
+def iter_localizer(
+    vector_map: VectorMap, scans: Iterable[Scan], params: LocalizerParams | None = None, init_pose=None
+) -> Iterator[StepResult]:
+    """Step through scans lazily; starts from ``init_pose`` or the first scan's odometry pose."""
+    loc = Localizer(vector_map, params, init_pose)
+    for scan in scans:
+        yield loc.step(scan)
+
+
+def run_localizer(
+    vector_map: VectorMap, scans: Iterable[Scan], params: LocalizerParams | None = None, init_pose=None
+) -> list[StepResult]:
+    """All results of :func:`iter_localizer`, as a list."""
+    return list(iter_localizer(vector_map, scans, params, init_pose))

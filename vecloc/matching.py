@@ -1,0 +1,175 @@
+"""Step 2: vector matching (paper Sec. 2.3, Table 4).
+
+Candidate map vectors are those inside psi_G: the sensing rectangle psi_L grown by the odometry
+error bounds (delta_x, delta_y, delta_phi), transformed to the map at the predicted pose and
+simplified to an axis-aligned box, looked up in the map's grid index. Each scan vector (already
+in the map frame) is matched to the candidate of the same direction that minimises the end-point
+distance of eq. 7-8, if that distance is under the threshold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from vecloc.extraction import ScanVectors
+from vecloc.params import MatchingParams
+from vecloc.vmap import VectorMap
+
+__all__ = ["Matches", "candidate_box", "match_full_search", "match_vectors", "segment_distance2"]
+
+
+@dataclass(frozen=True, eq=False)
+class Matches:
+    """Matched pairs H = {<s_i, m_j>}: ``scan_index[k]`` is matched to ``map_index[k]``.
+
+    ``distance2_m2[k]`` is dist^2(s_i, m_j) of eq. 7; ``n_candidates`` the size of M'.
+    """
+
+    scan_index: np.ndarray
+    map_index: np.ndarray
+    distance2_m2: np.ndarray
+    n_candidates: int
+
+    def __len__(self) -> int:
+        return int(self.scan_index.shape[0])
+
+    def subset(self, keep: np.ndarray) -> Matches:
+        return Matches(self.scan_index[keep], self.map_index[keep], self.distance2_m2[keep], self.n_candidates)
+
+
+def candidate_box(
+    pose_xyt,
+    params: MatchingParams,
+    *,
+    max_range_m: float,
+    fov_min_rad: float = -math.pi / 2,
+    fov_max_rad: float = math.pi / 2,
+) -> np.ndarray:
+    """psi_G: (xmin, ymin, xmax, ymax) [m] in the map frame.
+
+    psi_L is the bounding rectangle of the sensing sector (and the sensor origin) in the robot
+    frame, grown by delta_x and delta_y; its corners are rotated by the predicted heading +-
+    delta_phi and translated to the predicted position; psi_G is their axis-aligned bounding box.
+    """
+    # the sector's extreme points: its two edge rays, the origin, and any axis direction inside it
+    angles = [fov_min_rad, fov_max_rad] + [
+        k * math.pi / 2 for k in range(-4, 5) if fov_min_rad < k * math.pi / 2 < fov_max_rad
+    ]
+    xs = [0.0] + [max_range_m * math.cos(a) for a in angles]
+    ys = [0.0] + [max_range_m * math.sin(a) for a in angles]
+    x0, x1 = min(xs) - params.odom_error_x_m, max(xs) + params.odom_error_x_m
+    y0, y1 = min(ys) - params.odom_error_y_m, max(ys) + params.odom_error_y_m
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    px, py, th = (float(v) for v in pose_xyt)
+    box = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    for dphi in (-params.odom_error_phi_rad, 0.0, params.odom_error_phi_rad):
+        c, s = math.cos(th + dphi), math.sin(th + dphi)
+        gx = px + c * corners[:, 0] - s * corners[:, 1]
+        gy = py + s * corners[:, 0] + c * corners[:, 1]
+        box[0] = min(box[0], gx.min())
+        box[1] = min(box[1], gy.min())
+        box[2] = max(box[2], gx.max())
+        box[3] = max(box[3], gy.max())
+    if params.odom_error_phi_rad > 0:
+        # a rotation of up to delta_phi sweeps the corners along arcs: grow by the chord sagitta
+        r = float(np.hypot(corners[:, 0], corners[:, 1]).max())
+        grow = r * (1.0 - math.cos(min(params.odom_error_phi_rad, math.pi) / 2.0))
+        box += np.array([-grow, -grow, grow, grow])
+    return box
+
+
+@nb.njit(cache=True, inline="always")
+def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
+    """eq. 8: min over lambda in [0, 1] of |r - ((1 - lambda) q1 + lambda q2)|^2."""
+    ex = q2x - q1x
+    ey = q2y - q1y
+    a = ex * ex + ey * ey
+    b = -2.0 * ((rx - q1x) * ex + (ry - q1y) * ey)
+    c = (rx - q1x) * (rx - q1x) + (ry - q1y) * (ry - q1y)
+    lam = -b / (2.0 * a) if a > 0.0 else 0.0
+    if lam < 0.0:
+        lam = 0.0
+    elif lam > 1.0:
+        lam = 1.0
+    return max(a * lam * lam + b * lam + c, 0.0)
+
+
+@nb.njit(cache=True)
+def _match(s_start, s_end, cand, m_start, m_end, m_dir, max_angle, max_d2, out_map, out_d2):
+    n_s = s_start.shape[0]
+    cos_gate = np.cos(max_angle)
+    for i in range(n_s):
+        dx = s_end[i, 0] - s_start[i, 0]
+        dy = s_end[i, 1] - s_start[i, 1]
+        norm = np.sqrt(dx * dx + dy * dy)
+        best = max_d2
+        arg = -1
+        if norm > 0.0:
+            ux = dx / norm
+            uy = dy / norm
+            for p in range(cand.shape[0]):
+                j = cand[p]
+                # direction gate: |angle(s_i) - angle(m_j)| under the threshold (as a cosine)
+                if ux * m_dir[j, 0] + uy * m_dir[j, 1] < cos_gate:
+                    continue
+                # eq. 7: both end points to the map segment
+                d2 = _point_seg_d2(s_start[i, 0], s_start[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
+                if d2 >= best:
+                    continue
+                d2 += _point_seg_d2(s_end[i, 0], s_end[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
+                if d2 < best:
+                    best = d2
+                    arg = j
+        out_map[i] = arg
+        out_d2[i] = best
+
+
+def _run(
+    vectors_map: ScanVectors, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float
+) -> Matches:
+    k = len(vectors_map)
+    out_map = np.empty(k, np.int64)
+    out_d2 = np.empty(k)
+    if k:
+        _match(
+            vectors_map.start_xy,
+            vectors_map.end_xy,
+            cand,
+            vm.start_xy,
+            vm.end_xy,
+            vm.unit_directions,
+            max_angle_rad,
+            max_distance_m**2,
+            out_map,
+            out_d2,
+        )
+    ok = out_map >= 0
+    return Matches(np.flatnonzero(ok), out_map[ok], out_d2[ok], int(cand.shape[0]))
+
+
+def match_vectors(
+    vectors_map: ScanVectors,
+    vm: VectorMap,
+    box: np.ndarray,
+    params: MatchingParams,
+    *,
+    max_distance_m: float | None = None,
+) -> Matches:
+    """Match scan vectors (already in the map frame) to the map vectors inside ``box`` (psi_G)."""
+    cand = vm.index.query_box(box)
+    d = params.max_distance_m if max_distance_m is None else max_distance_m
+    return _run(vectors_map, vm, cand, params.max_angle_rad, d)
+
+
+def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingParams) -> Matches:
+    """The same matching against every map vector (no candidate region): the comparison method."""
+    return _run(vectors_map, vm, np.arange(len(vm), dtype=np.int64), params.max_angle_rad, params.max_distance_m)
+
+
+def segment_distance2(r_xy: np.ndarray, q1_xy: np.ndarray, q2_xy: np.ndarray) -> float:
+    """eq. 8 for one point and one segment (for tests and tools)."""
+    return float(_point_seg_d2(r_xy[0], r_xy[1], q1_xy[0], q1_xy[1], q2_xy[0], q2_xy[1]))
