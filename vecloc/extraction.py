@@ -220,7 +220,7 @@ def _max_residual(px, py, a, b):
         sxx += px[j] * px[j]
         syy += py[j] * py[j]
         sxy += px[j] * py[j]
-    theta, rho, var = _line_from_sums(n, sx, sy, sxx, syy, sxy)
+    theta, rho, _ = _line_from_sums(n, sx, sy, sxx, syy, sxy)
     c = np.cos(theta)
     s = np.sin(theta)
     worst = 0.0

@@ -17,7 +17,7 @@ import math
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from vecloc.vmap import VectorMap
 __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "process_scan", "run_localizer"]
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """What a scan did to the pose."""
 
     OK = "ok"  #: full correction (x, y, theta)
