@@ -25,7 +25,7 @@ import numpy as np
 from vecloc.errors import EstimationError
 from vecloc.params import EstimationParams
 
-__all__ = ["PoseEstimate", "estimate_pose", "pose_cost"]
+__all__ = ["PoseEstimate", "estimate_pairs", "estimate_pose", "pose_cost"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,6 +253,66 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
     return tx, ty, best_phi, cov, singular, ex, ey, res_rms, tau + best_cost, n_valid, best_cost
 
 
+@nb.njit(cache=True)
+def _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, scan_idx, m_start, m_end, map_idx):
+    """Pairs from robot-frame scan vectors placed at ``pose``: rel (N,2,2) about the pose's
+    position, map normals (N,2), offsets rho (N,), covariances (N,2,2,2) in the map frame."""
+    n = scan_idx.shape[0]
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    rel = np.empty((n, 2, 2))
+    nrm = np.empty((n, 2))
+    rho = np.empty(n)
+    w = np.empty(n)
+    pcov = np.empty((n, 2, 2, 2))
+    for k in range(n):
+        i = scan_idx[k]
+        m = map_idx[k]
+        rel[k, 0, 0] = c * s_start[i, 0] - s * s_start[i, 1]
+        rel[k, 0, 1] = s * s_start[i, 0] + c * s_start[i, 1]
+        rel[k, 1, 0] = c * s_end[i, 0] - s * s_end[i, 1]
+        rel[k, 1, 1] = s * s_end[i, 0] + c * s_end[i, 1]
+        dx = m_end[m, 0] - m_start[m, 0]
+        dy = m_end[m, 1] - m_start[m, 1]
+        ln = math.hypot(dx, dy)
+        nrm[k, 0] = -dy / ln
+        nrm[k, 1] = dx / ln
+        rho[k] = (m_start[m, 0] - pose[0]) * nrm[k, 0] + (m_start[m, 1] - pose[1]) * nrm[k, 1]
+        w[k] = w_all[i]
+        for j in range(2):
+            src = s_scov[i] if j == 0 else s_ecov[i]
+            # R P R^T
+            a00 = c * src[0, 0] - s * src[1, 0]
+            a01 = c * src[0, 1] - s * src[1, 1]
+            a10 = s * src[0, 0] + c * src[1, 0]
+            a11 = s * src[0, 1] + c * src[1, 1]
+            pcov[k, j, 0, 0] = a00 * c - a01 * s
+            pcov[k, j, 0, 1] = a00 * s + a01 * c
+            pcov[k, j, 1, 0] = a10 * c - a11 * s
+            pcov[k, j, 1, 1] = a10 * s + a11 * c
+    return rel, nrm, rho, w, pcov
+
+
+def _result(pose_pred, out) -> PoseEstimate:
+    tx, ty, phi, cov, singular, ex, ey, res, cost, n_roots, _ = out
+    x0, y0, th0 = pose_pred[0], pose_pred[1], pose_pred[2]
+    observable = np.array([[ex, ey, 0.0], [0.0, 0.0, 1.0]]) if singular else np.eye(3)
+    corr = np.array([tx, ty, phi])
+    pose = np.array([x0 + tx, y0 + ty, math.atan2(math.sin(th0 + phi), math.cos(th0 + phi))])
+    ok = bool(n_roots > 0 and np.isfinite(cov).all() and np.isfinite(corr).all())
+    return PoseEstimate(pose, corr, cov, observable, bool(singular), ok, res, float(cost), int(n_roots))
+
+
+def estimate_pairs(pose_pred: np.ndarray, vectors, weights: np.ndarray, scan_index: np.ndarray, vm, map_index: np.ndarray,
+                   params: EstimationParams) -> PoseEstimate:
+    """:func:`estimate_pose` for robot-frame scan vectors placed at ``pose_pred`` (the localizer's path)."""
+    rel, nrm, rho, w, pcov = _prepare(
+        pose_pred, vectors.start_xy, vectors.end_xy, vectors.start_cov, vectors.end_cov, weights, scan_index,
+        vm.start_xy, vm.end_xy, map_index,
+    )
+    return _result(pose_pred, _solve(rel, nrm, rho, w, pcov, params.singular_ratio, params.map_sigma_m**2))
+
+
 def estimate_pose(
     pose_pred,
     scan_start_xy: np.ndarray,
@@ -302,17 +362,8 @@ def estimate_pose(
     pcov[:, 0] = start_cov
     pcov[:, 1] = end_cov
     w = np.ascontiguousarray(weights, np.float64)
-    tx, ty, phi, cov, singular, ex, ey, res, cost, n_roots, _ = _solve(
-        rel, nrm, rho, w, pcov, p.singular_ratio, p.map_sigma_m**2
-    )
-    if singular:
-        observable = np.array([[ex, ey, 0.0], [0.0, 0.0, 1.0]])
-    else:
-        observable = np.eye(3)
-    corr = np.array([tx, ty, phi])
-    pose = np.array([x0 + tx, y0 + ty, math.atan2(math.sin(th0 + phi), math.cos(th0 + phi))])
-    ok = bool(n_roots > 0 and np.isfinite(cov).all() and np.isfinite(corr).all())
-    return PoseEstimate(pose, corr, cov, observable, bool(singular), ok, res, float(cost), int(n_roots))
+    out = _solve(rel, nrm, rho, w, pcov, p.singular_ratio, p.map_sigma_m**2)
+    return _result(np.array([x0, y0, th0]), out)
 
 
 def pose_cost(correction, rel_xy: np.ndarray, nrm: np.ndarray, rho: np.ndarray, w: np.ndarray) -> float:

@@ -19,12 +19,13 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+import numba as nb
 import numpy as np
 
-from vecloc.estimation import PoseEstimate, estimate_pose
+from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import relative, wrap_angle
-from vecloc.matching import Matches, candidate_box, match_vectors
+from vecloc.matching import Matches, candidate_box, match_at
 from vecloc.params import LocalizerParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -90,47 +91,30 @@ def predict(pose, cov, delta, params: MotionParams) -> tuple[np.ndarray, np.ndar
     return new, 0.5 * (new_cov + new_cov.T)
 
 
-def _weights(vectors: ScanVectors, idx: np.ndarray, min_sigma_m: float) -> np.ndarray:
+def _weights(vectors: ScanVectors, min_sigma_m: float) -> np.ndarray:
     # eq. 9: a vector weighs N_k l_k / sigma_k
-    return vectors.n_points[idx] * vectors.length_m[idx] / np.maximum(vectors.sigma_m[idx], min_sigma_m)
+    return vectors.n_points * vectors.length_m / np.maximum(vectors.sigma_m, min_sigma_m)
 
 
-def _estimate(vm: VectorMap, vectors_map: ScanVectors, m: Matches, pose, params: LocalizerParams) -> PoseEstimate:
-    s = m.scan_index
-    return estimate_pose(
-        pose,
-        vectors_map.start_xy[s],
-        vectors_map.end_xy[s],
-        vectors_map.start_cov[s],
-        vectors_map.end_cov[s],
-        _weights(vectors_map, s, params.estimation.min_sigma_m),
-        vm.start_xy[m.map_index],
-        vm.end_xy[m.map_index],
-        params.estimation,
-    )
+@nb.njit(cache=True)
+def _fuse(pose_pred, cov_pred, est_pose, est_cov, obs):
+    """Kalman update with the observed part y = L xi of the correction xi (L = ``obs``, k x 3).
 
-
-def _fuse(pose_pred, cov_pred, est: PoseEstimate) -> tuple[np.ndarray, np.ndarray, float]:
-    """Kalman update with the observed part y = L xi of the correction xi; returns pose, cov, d."""
-    L = est.observable
-    xi = np.array(
-        [est.pose[0] - pose_pred[0], est.pose[1] - pose_pred[1], float(wrap_angle(est.pose[2] - pose_pred[2]))]
-    )
-    y = L @ xi
-    r = L @ est.cov @ L.T
-    s = L @ cov_pred @ L.T + r
-    try:
-        s_inv = np.linalg.inv(s)
-    except np.linalg.LinAlgError:
-        s_inv = np.linalg.pinv(s)
-    d = float(math.sqrt(max(y @ s_inv @ y, 0.0)))
-    k = cov_pred @ L.T @ s_inv
-    pose = np.asarray(pose_pred, np.float64) + k @ y
-    pose[2] = float(wrap_angle(pose[2]))
-    ikl = np.eye(3) - k @ L
-    # Joseph form: stays symmetric positive semi-definite
+    Returns the fused pose, its covariance (Joseph form) and the innovation's Mahalanobis distance.
+    """
+    xi = est_pose - pose_pred
+    xi[2] = math.atan2(math.sin(xi[2]), math.cos(xi[2]))
+    y = obs @ xi
+    r = obs @ est_cov @ obs.T
+    s = obs @ cov_pred @ obs.T + r
+    s_inv = np.linalg.pinv(s)
+    d2 = y @ s_inv @ y
+    k = cov_pred @ obs.T @ s_inv
+    pose = pose_pred + k @ y
+    pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
+    ikl = np.eye(3) - k @ obs
     cov = ikl @ cov_pred @ ikl.T + k @ r @ k.T
-    return pose, 0.5 * (cov + cov.T), d
+    return pose, 0.5 * (cov + cov.T), math.sqrt(max(d2, 0.0))
 
 
 def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred) -> StepResult:
@@ -143,15 +127,15 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
     vectors = extract_vectors(points, sp)
     t1 = time.perf_counter()
-    # Step 2: candidate region psi_G and matching, in the map frame at the predicted pose
-    vectors_map = vectors.transformed(pose_pred)
+    # Step 2: the candidate region psi_G at the predicted pose, then matching in the map frame
     a = scan.angles_rad
-    fov = (float(a.min()), float(a.max())) if a.size else (-math.pi / 2, math.pi / 2)
-    fov = (fov[0] + scan.sensor_offset[2], fov[1] + scan.sensor_offset[2])
+    off = scan.sensor_offset[2]
+    fov = (float(a[0]) + off, float(a[-1]) + off) if a.size else (-math.pi / 2, math.pi / 2)
     box = candidate_box(
-        pose_pred, mp, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=fov[0], fov_max_rad=fov[1]
+        pose_pred, mp, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=min(fov), fov_max_rad=max(fov)
     )
-    matches = match_vectors(vectors_map, vm, box, mp)
+    cand = vm.index.query_box(box)
+    matches = match_at(vectors, pose_pred, vm, cand, mp.max_angle_rad, mp.max_distance_m)
     t2 = time.perf_counter()
 
     def result(status: Status, pose, cov, est, reason="") -> StepResult:
@@ -163,21 +147,21 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
 
     if len(matches) < ep.min_matches:
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
-    # Step 3: closed-form estimate, then a second matching pass at the estimate with a tighter
-    # gate, and one more after dropping pairs whose residual is implausible
-    est = _estimate(vm, vectors_map, matches, pose_pred, params)
+    # Step 3: closed-form estimate; then a second matching pass at the estimate with a tighter
+    # gate, and a last estimate without pairs whose residual is implausible
+    w = _weights(vectors, ep.min_sigma_m)
+    est = estimate_pairs(pose_pred, vectors, w, matches.scan_index, vm, matches.map_index, ep)
     if est.ok and mp.refine_distance_m > 0:
-        refined_vectors = vectors.transformed(est.pose)
-        refined = match_vectors(refined_vectors, vm, box, mp, max_distance_m=mp.refine_distance_m)
+        refined = match_at(vectors, est.pose, vm, cand, mp.max_angle_rad, mp.refine_distance_m)
         if len(refined) >= ep.min_matches:
-            est2 = _estimate(vm, refined_vectors, refined, est.pose, params)
+            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, vm, refined.map_index, ep)
             if est2.ok:
-                est, matches, vectors_map = est2, refined, refined_vectors
+                est, matches = est2, refined
     if est.ok:
         bad = est.residual_rms_m > ep.max_residual_m
         if bad.any() and (~bad).sum() >= ep.min_matches:
             kept = matches.subset(~bad)
-            est3 = _estimate(vm, vectors_map, kept, est.pose, params)
+            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, vm, kept.map_index, ep)
             if est3.ok:
                 est, matches = est3, kept
     if not est.ok:
@@ -185,7 +169,7 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     corr = est.pose - pose_pred
     if math.hypot(corr[0], corr[1]) > ep.max_correction_m or abs(wrap_angle(corr[2])) > ep.max_correction_rad:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "correction too large")
-    pose, cov, d = _fuse(pose_pred, cov_pred, est)
+    pose, cov, d = _fuse(pose_pred, cov_pred, est.pose, est.cov, est.observable)
     if ep.gate_sigma > 0 and d > ep.gate_sigma:
         return result(Status.REJECTED, pose_pred, cov_pred, est, f"innovation {d:.1f} sigma")
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)

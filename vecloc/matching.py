@@ -53,32 +53,56 @@ def candidate_box(
 
     psi_L is the bounding rectangle of the sensing sector (and the sensor origin) in the robot
     frame, grown by delta_x and delta_y; its corners are rotated by the predicted heading +-
-    delta_phi and translated to the predicted position; psi_G is their axis-aligned bounding box.
+    delta_phi (and swept along the arcs in between) and translated to the predicted position;
+    psi_G is their axis-aligned bounding box.
     """
-    # the sector's extreme points: its two edge rays, the origin, and any axis direction inside it
-    angles = [fov_min_rad, fov_max_rad] + [
-        k * math.pi / 2 for k in range(-4, 5) if fov_min_rad < k * math.pi / 2 < fov_max_rad
-    ]
-    xs = [0.0] + [max_range_m * math.cos(a) for a in angles]
-    ys = [0.0] + [max_range_m * math.sin(a) for a in angles]
-    x0, x1 = min(xs) - params.odom_error_x_m, max(xs) + params.odom_error_x_m
-    y0, y1 = min(ys) - params.odom_error_y_m, max(ys) + params.odom_error_y_m
-    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    px, py, th = (float(v) for v in pose_xyt)
+    return _candidate_box(
+        np.asarray(pose_xyt, np.float64), params.odom_error_x_m, params.odom_error_y_m, params.odom_error_phi_rad,
+        float(max_range_m), float(fov_min_rad), float(fov_max_rad),
+    )
+
+
+@nb.njit(cache=True)
+def _candidate_box(pose, ex, ey, ephi, max_range, fov_min, fov_max):
+    # the sector's extreme points: the origin, its two edge rays, and any axis direction inside it
+    x0 = min(0.0, max_range * math.cos(fov_min), max_range * math.cos(fov_max))
+    x1 = max(0.0, max_range * math.cos(fov_min), max_range * math.cos(fov_max))
+    y0 = min(0.0, max_range * math.sin(fov_min), max_range * math.sin(fov_max))
+    y1 = max(0.0, max_range * math.sin(fov_min), max_range * math.sin(fov_max))
+    for k in range(-4, 5):
+        a = k * math.pi / 2
+        if fov_min < a < fov_max:
+            x0 = min(x0, max_range * math.cos(a))
+            x1 = max(x1, max_range * math.cos(a))
+            y0 = min(y0, max_range * math.sin(a))
+            y1 = max(y1, max_range * math.sin(a))
+    x0 -= ex
+    x1 += ex
+    y0 -= ey
+    y1 += ey
+    cx = np.array([x0, x1, x1, x0])
+    cy = np.array([y0, y0, y1, y1])
     box = np.array([np.inf, np.inf, -np.inf, -np.inf])
-    for dphi in (-params.odom_error_phi_rad, 0.0, params.odom_error_phi_rad):
-        c, s = math.cos(th + dphi), math.sin(th + dphi)
-        gx = px + c * corners[:, 0] - s * corners[:, 1]
-        gy = py + s * corners[:, 0] + c * corners[:, 1]
-        box[0] = min(box[0], gx.min())
-        box[1] = min(box[1], gy.min())
-        box[2] = max(box[2], gx.max())
-        box[3] = max(box[3], gy.max())
-    if params.odom_error_phi_rad > 0:
-        # a rotation of up to delta_phi sweeps the corners along arcs: grow by the chord sagitta
-        r = float(np.hypot(corners[:, 0], corners[:, 1]).max())
-        grow = r * (1.0 - math.cos(min(params.odom_error_phi_rad, math.pi) / 2.0))
-        box += np.array([-grow, -grow, grow, grow])
+    for dphi in (-ephi, 0.0, ephi):
+        c = math.cos(pose[2] + dphi)
+        s = math.sin(pose[2] + dphi)
+        for q in range(4):
+            gx = pose[0] + c * cx[q] - s * cy[q]
+            gy = pose[1] + s * cx[q] + c * cy[q]
+            box[0] = min(box[0], gx)
+            box[1] = min(box[1], gy)
+            box[2] = max(box[2], gx)
+            box[3] = max(box[3], gy)
+    if ephi > 0.0:
+        # between -delta_phi and +delta_phi the corners sweep arcs: grow by the arcs' sagitta
+        r = 0.0
+        for q in range(4):
+            r = max(r, math.hypot(cx[q], cy[q]))
+        grow = r * (1.0 - math.cos(min(ephi, math.pi) / 2.0))
+        box[0] -= grow
+        box[1] -= grow
+        box[2] += grow
+        box[3] += grow
     return box
 
 
@@ -99,9 +123,19 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 
 @nb.njit(cache=True)
-def _match(s_start, s_end, cand, m_start, m_end, m_dir, max_angle, max_d2, out_map, out_d2):
-    n_s = s_start.shape[0]
+def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, out_map, out_d2):
+    """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly."""
+    n_s = s_start_r.shape[0]
     cos_gate = np.cos(max_angle)
+    c = np.cos(pose[2])
+    s = np.sin(pose[2])
+    s_start = np.empty((n_s, 2))
+    s_end = np.empty((n_s, 2))
+    for i in range(n_s):
+        s_start[i, 0] = pose[0] + c * s_start_r[i, 0] - s * s_start_r[i, 1]
+        s_start[i, 1] = pose[1] + s * s_start_r[i, 0] + c * s_start_r[i, 1]
+        s_end[i, 0] = pose[0] + c * s_end_r[i, 0] - s * s_end_r[i, 1]
+        s_end[i, 1] = pose[1] + s * s_end_r[i, 0] + c * s_end_r[i, 1]
     for i in range(n_s):
         dx = s_end[i, 0] - s_start[i, 0]
         dy = s_end[i, 1] - s_start[i, 1]
@@ -128,16 +162,20 @@ def _match(s_start, s_end, cand, m_start, m_end, m_dir, max_angle, max_d2, out_m
         out_d2[i] = best
 
 
+_IDENTITY = np.zeros(3)
+
+
 def _run(
-    vectors_map: ScanVectors, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float
+    vectors: ScanVectors, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float, pose=_IDENTITY
 ) -> Matches:
-    k = len(vectors_map)
+    k = len(vectors)
     out_map = np.empty(k, np.int64)
     out_d2 = np.empty(k)
     if k:
         _match(
-            vectors_map.start_xy,
-            vectors_map.end_xy,
+            np.asarray(pose, np.float64),
+            vectors.start_xy,
+            vectors.end_xy,
             cand,
             vm.start_xy,
             vm.end_xy,
@@ -163,6 +201,13 @@ def match_vectors(
     cand = vm.index.query_box(box)
     d = params.max_distance_m if max_distance_m is None else max_distance_m
     return _run(vectors_map, vm, cand, params.max_angle_rad, d)
+
+
+def match_at(
+    vectors: ScanVectors, pose_xyt, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float
+) -> Matches:
+    """Match robot-frame scan vectors placed at ``pose_xyt`` against the candidate ids ``cand``."""
+    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt)
 
 
 def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingParams) -> Matches:

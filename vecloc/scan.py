@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from vecloc.errors import ScanError
@@ -74,15 +75,33 @@ def valid_beams(ranges_m: np.ndarray, min_range_m: float, max_range_m: float) ->
         return np.isfinite(r) & (r > min_range_m) & (r < max_range_m)
 
 
+@nb.njit(cache=True)
+def _points(ranges, angles, flags, use_flags, lo, hi, sx, sy, sth):
+    n = ranges.shape[0]
+    out = np.empty((n, 2))
+    k = 0
+    for i in range(n):
+        r = ranges[i]
+        # NaN fails both comparisons, inf fails the second: both are no-returns
+        if not (r > lo and r < hi):
+            continue
+        if use_flags and flags[i] != 0:
+            continue
+        a = angles[i] + sth
+        out[k, 0] = sx + r * np.cos(a)
+        out[k, 1] = sy + r * np.sin(a)
+        k += 1
+    return out[:k]
+
+
+_NO_FLAGS = np.zeros(0, np.uint8)
+
+
 def scan_points_xy(scan: Scan, min_range_m: float, max_range_m: float) -> np.ndarray:
     """Cartesian points (K, 2) [m] of the valid beams, in scan order, in the robot frame."""
-    ok = valid_beams(scan.ranges_m, min_range_m, min(max_range_m, scan.max_range_m))
-    if scan.flags is not None:
-        ok &= np.asarray(scan.flags) == FLAG_OK
-    r = scan.ranges_m[ok]
-    a = scan.angles_rad[ok]
+    hi = min(max_range_m, scan.max_range_m)
+    flags = _NO_FLAGS if scan.flags is None else np.asarray(scan.flags, np.uint8)
+    if flags.size and flags.shape[0] != scan.n_beams:
+        raise ScanError(f"scan has {scan.n_beams} beams but {flags.shape[0]} flags")
     sx, sy, sth = scan.sensor_offset
-    pts = np.empty((r.shape[0], 2))
-    pts[:, 0] = sx + r * np.cos(a + sth)
-    pts[:, 1] = sy + r * np.sin(a + sth)
-    return pts
+    return _points(scan.ranges_m, scan.angles_rad, flags, flags.size > 0, min_range_m, hi, sx, sy, sth)
