@@ -48,6 +48,8 @@ __all__ = [
     "LINEAR_TYPES",
     "UNITS_TO_M",
     "DxfReport",
+    "layer_matches",
+    "layer_patterns",
     "list_layers",
     "read_dxf",
     "write_dxf",
@@ -357,12 +359,14 @@ def _units(doc, units: str | None) -> tuple[str, str, int, float, list[str]]:
     return "m", "assumed", code, 1.0, [warn]
 
 
-def _matches(name: str, patterns: Sequence[str]) -> bool:
+def layer_matches(name: str, patterns: Sequence[str]) -> bool:
+    """Whether a layer name matches any of the names or glob patterns (case-insensitive, as in DXF)."""
     low = name.casefold()
     return any(fnmatchcase(low, p.casefold()) for p in patterns)
 
 
-def _patterns(value) -> tuple[str, ...] | None:
+def layer_patterns(value) -> tuple[str, ...] | None:
+    """Layer patterns from a string or a list of strings, each may hold several separated by commas."""
     if value is None:
         return None
     if isinstance(value, str):
@@ -420,8 +424,8 @@ def read_dxf(
         raise MapError(f"map file {p} does not exist" if not p.exists() else f"map path {p} is not a file")
     if not (0.0 < chord_tol_m < 10.0):
         raise MapError(f"chord tolerance must be in (0, 10) m, got {chord_tol_m}")
-    include = _patterns(layers)
-    exclude = _patterns(exclude_layers) or ()
+    include = layer_patterns(layers)
+    exclude = layer_patterns(exclude_layers) or ()
     doc, repairs, errors, messages = _open(p)
     unit_name, unit_source, code, scale, warnings = _units(doc, units)
     rep.update(
@@ -439,11 +443,11 @@ def read_dxf(
     warnings += messages + _few(walk_messages) + _few(acc.warnings, 20)
     all_layers = {str(layer.dxf.name) for layer in doc.layers} | set(acc.counts)
     for pat in (include or ()) + tuple(exclude):
-        if not any(_matches(name, (pat,)) for name in all_layers):
+        if not any(layer_matches(name, (pat,)) for name in all_layers):
             warnings.append(f"layer pattern {pat!r} matches no layer")
 
     def chosen(name: str) -> bool:
-        return (include is None or _matches(name, include)) and not _matches(name, exclude)
+        return (include is None or layer_matches(name, include)) and not layer_matches(name, exclude)
 
     layer_table = {
         name: {"entities": dict(sorted(acc.counts.get(name, Counter()).items())), "vectors": 0, "chosen": chosen(name)}

@@ -1,0 +1,42 @@
+"""Shared fixtures: the real data folder, and a tiny ray caster for worlds built in tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = ROOT / ".." / "shared" / "data"
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """``../shared/data``; tests that need it skip only when the folder is absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data is absent")
+    return SHARED_DATA
+
+
+def cast(pose, angles, segments, max_range=8.0):
+    """Ranges of rays from ``pose`` against segments (M, 4); inf where nothing is hit."""
+    x, y, th = pose
+    a = th + np.asarray(angles)
+    d = np.stack([np.cos(a), np.sin(a)], axis=1)  # (N, 2)
+    p = segments[:, :2]
+    e = segments[:, 2:] - p  # (M, 2)
+    w = p - np.array([x, y])  # (M, 2)
+    den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den
+        u = (w[None, :, 0] * d[:, None, 1] - w[None, :, 1] * d[:, None, 0]) / den
+    ok = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+    t = np.where(ok, t, np.inf).min(axis=1)
+    return np.where(t < max_range, t, np.inf)
+
+
+def room_segments(w=10.0, h=6.0, x0=0.0, y0=0.0):
+    """A rectangular room, walls counter-clockwise so the inside (free space) is on their left."""
+    c = [(x0, y0), (x0 + w, y0), (x0 + w, y0 + h), (x0, y0 + h)]
+    return np.array([[*c[i], *c[(i + 1) % 4]] for i in range(4)], dtype=float)

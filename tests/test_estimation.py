@@ -1,0 +1,163 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import least_squares
+
+from vecloc.errors import EstimationError
+from vecloc.estimation import estimate_pose, pose_cost
+from vecloc.params import EstimationParams
+
+
+def _pairs(rng, n, true, p0, noise, parallel=False):
+    """Map segments, and scan end points placed by a predicted pose that is off by ``true``."""
+    ms = rng.uniform(-6, 6, (n, 2))
+    if parallel:
+        d = np.tile([[1.0, 0.2]], (n, 1)) * rng.choice([-1.0, 1.0], (n, 1)) * rng.uniform(1, 4, (n, 1))
+    else:
+        d = rng.uniform(-3, 3, (n, 2))
+    me = ms + d
+    lam = np.sort(rng.uniform(0, 1, (n, 2)), axis=1)
+    q = ms[:, None, :] + lam[..., None] * d[:, None, :]
+    c, s = math.cos(true[2]), math.sin(true[2])
+    rot = np.array([[c, -s], [s, c]])
+    # the correction moves r' to R r' + T: so the scan points sit at R^T (q - p0 - T) + p0
+    rel = (q - p0 - true[:2]) @ rot + rng.normal(0, noise, q.shape)
+    scan = rel + p0
+    cov = np.tile(np.eye(2) * max(noise, 1e-4) ** 2, (n, 1, 1))
+    w = rng.uniform(1, 10, n)
+    return scan, cov, w, ms, me, rel
+
+
+def _brute(rel, ms, me, w, p0, starts, singular=False):
+    """Numerical minimum of eq. 9 by least squares on sqrt(w) v_kj (parameters: tx, ty, phi; or,
+    when all vectors are parallel, the offset t along their common normal and phi)."""
+    d = me - ms
+    ln = np.hypot(d[:, 0], d[:, 1])
+    nrm = np.stack([-d[:, 1] / ln, d[:, 0] / ln], axis=1)
+    rho = np.einsum("ij,ij->i", ms - p0, nrm)
+    n0 = nrm[0]
+
+    def full(x):
+        return np.array([x[0] * n0[0], x[0] * n0[1], x[1]]) if singular else x
+
+    def resid(x):
+        tx, ty, phi = full(x)
+        c, s = math.cos(phi), math.sin(phi)
+        qx = c * rel[..., 0] - s * rel[..., 1] + tx
+        qy = s * rel[..., 0] + c * rel[..., 1] + ty
+        v = nrm[:, None, 0] * qx + nrm[:, None, 1] * qy - rho[:, None]
+        return (np.sqrt(w)[:, None] * v).ravel()
+
+    best = None
+    for x0 in starts:
+        x0 = np.array([x0[:2] @ n0, x0[2]]) if singular else np.asarray(x0, float)
+        r = least_squares(resid, x0, method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        if best is None or r.cost < best.cost:
+            best = r
+    return full(best.x), 2 * best.cost, (nrm, rho)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(2, 12))
+def test_closed_form_equals_brute_force(seed, n):
+    rng = np.random.default_rng(seed)
+    true = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)])
+    p0 = rng.uniform(-50, 50, 2)
+    scan, cov, w, ms, me, rel = _pairs(rng, n, true, p0, noise=0.01)
+    est = estimate_pose((*p0, 0.4), scan[:, 0], scan[:, 1], cov, cov, w, ms, me)
+    # nonsingular for random directions (guard the rare nearly parallel draw)
+    d = me - ms
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    if np.ptp(np.mod(ang, np.pi)) < 0.05:
+        return
+    assert est.ok and not est.singular
+    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, [np.zeros(3), true])
+    assert pose_cost(est.correction, rel, nrm, rho, w) <= fun * (1 + 1e-9) + 1e-15
+    if n >= 3:  # with two pairs (4 residuals, 3 unknowns) the minimum can be too flat to pin to 1e-6
+        np.testing.assert_allclose(est.correction, x, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(1, 8))
+def test_singular_case_equals_brute_force_across_the_vectors(seed, n):
+    rng = np.random.default_rng(seed)
+    true = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)])
+    p0 = rng.uniform(-20, 20, 2)
+    scan, cov, w, ms, me, rel = _pairs(rng, n, true, p0, noise=0.005, parallel=True)
+    est = estimate_pose((*p0, 0.0), scan[:, 0], scan[:, 1], cov, cov, w, ms, me)
+    assert est.ok and est.singular
+    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, [np.zeros(3), true], singular=True)
+    # same minimum cost, same rotation, same offset across the vectors
+    assert pose_cost(est.correction, rel, nrm, rho, w) <= fun * (1 + 1e-6) + 1e-15
+    assert est.correction[2] == pytest.approx(x[2], abs=1e-6)
+    n_dir = est.observable[0, :2]
+    assert abs(n_dir @ nrm[0]) == pytest.approx(1.0, abs=1e-9)
+    assert n_dir @ est.correction[:2] == pytest.approx(n_dir @ x[:2], abs=1e-6)
+    # eq. 28: T is the perpendicular foot, nothing along the vectors
+    along = np.array([-n_dir[1], n_dir[0]])
+    assert abs(along @ est.correction[:2]) < 1e-9
+
+
+def test_known_pose_in_same_pose_out():
+    rng = np.random.default_rng(7)
+    true = np.array([0.12, -0.08, 0.05])
+    p0 = np.array([105.0, -40.0])
+    scan, cov, w, ms, me, _ = _pairs(rng, 8, true, p0, noise=0.0)
+    est = estimate_pose((*p0, 1.0), scan[:, 0], scan[:, 1], cov, cov, w, ms, me)
+    np.testing.assert_allclose(est.correction, true, atol=1e-9)
+    np.testing.assert_allclose(est.pose, [p0[0] + true[0], p0[1] + true[1], 1.0 + true[2]], atol=1e-9)
+    assert est.residual_rms_m.max() < 1e-9
+
+
+def test_more_noise_more_error_and_covariance_tracks_it():
+    true = np.array([0.1, 0.05, -0.03])
+    p0 = np.array([3.0, 4.0])
+    errs = {}
+    sig = {}
+    exact_map = EstimationParams(map_sigma_m=0.0)
+    for noise in (0.001, 0.01, 0.05):
+        e, s = [], []
+        for seed in range(60):
+            rng = np.random.default_rng(seed)
+            scan, cov, w, ms, me, _ = _pairs(rng, 6, true, p0, noise=noise)
+            est = estimate_pose((*p0, 0.0), scan[:, 0], scan[:, 1], cov, cov, w, ms, me, exact_map)
+            e.append(est.correction - true)
+            s.append(np.sqrt(np.diag(est.cov)))
+        errs[noise] = np.sqrt(np.mean(np.square(e), axis=0))
+        sig[noise] = np.median(s, axis=0)
+    assert (errs[0.001] < errs[0.01]).all() and (errs[0.01] < errs[0.05]).all()
+    # the reported sigma scales with the noise and is of the size of the actual error
+    for noise in errs:
+        ratio = errs[noise] / sig[noise]
+        assert (ratio > 0.2).all() and (ratio < 3.0).all(), (noise, ratio)
+
+
+def test_rotation_is_never_flipped_by_pi():
+    # one long vector and a short one: a spurious root with cos(phi) < 0 must not be taken
+    rng = np.random.default_rng(3)
+    for seed in range(50):
+        rng = np.random.default_rng(seed)
+        true = np.array([0.05, 0.02, rng.uniform(-0.3, 0.3)])
+        scan, cov, w, ms, me, _ = _pairs(rng, 2, true, np.zeros(2), noise=0.02)
+        est = estimate_pose((0.0, 0.0, 0.0), scan[:, 0], scan[:, 1], cov, cov, w, ms, me)
+        assert abs(est.correction[2]) < math.pi / 2
+
+
+def test_bad_shapes_raise():
+    with pytest.raises(EstimationError, match="shapes"):
+        estimate_pose(
+            (0, 0, 0),
+            np.zeros((2, 2)),
+            np.zeros((3, 2)),
+            np.zeros((2, 2, 2)),
+            np.zeros((2, 2, 2)),
+            np.ones(2),
+            np.zeros((2, 2)),
+            np.ones((2, 2)),
+        )
+    with pytest.raises(EstimationError, match="zero-length"):
+        z = np.zeros((1, 2))
+        estimate_pose((0, 0, 0), z, z + 1, np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.ones(1), z, z)

@@ -1,0 +1,144 @@
+import math
+
+import numpy as np
+import pytest
+from conftest import cast, room_segments
+
+from vecloc.geometry import compose, relative, wrap_angle
+from vecloc.localizer import Localizer, Status, predict, process_scan
+from vecloc.params import LocalizerParams, MotionParams
+from vecloc.scan import Scan
+from vecloc.vmap import VectorMap
+
+ANGLES = np.linspace(-np.pi / 2, np.pi / 2, 361)
+
+
+def _drive(segs, poses, *, noise=0.01, odom_noise=0.0, seed=0, map_segs=None):
+    """Scans along true ``poses`` with odometry whose increments carry relative noise."""
+    rng = np.random.default_rng(seed)
+    scans = []
+    odom = tuple(poses[0])
+    for i, p in enumerate(poses):
+        if i:
+            d = relative(poses[i - 1], p)
+            d = (
+                d[0] * (1 + rng.normal(0, odom_noise)),
+                d[1],
+                d[2] + rng.normal(0, odom_noise) * (abs(d[0]) + abs(d[2])),
+            )
+            odom = compose(odom, d)
+        r = cast(p, ANGLES, segs) + rng.normal(0, noise, ANGLES.size)
+        scans.append(Scan(0.02664 * i, ANGLES, r, odom_pose=odom))
+    return scans
+
+
+def _line(p0, p1, n):
+    th = math.atan2(p1[1] - p0[1], p1[0] - p0[0])
+    return [(p0[0] + (p1[0] - p0[0]) * u, p0[1] + (p1[1] - p0[1]) * u, th) for u in np.linspace(0, 1, n)]
+
+
+def _run(vm, scans, init, params=None, init_cov=None):
+    loc = Localizer(vm, params or LocalizerParams(), init_pose=init, init_cov=init_cov)
+    return [loc.step(s) for s in scans]
+
+
+def test_known_pose_in_same_pose_out_in_a_room():
+    segs = room_segments(10, 6)
+    poses = _line((2, 2), (7, 4), 200)
+    scans = _drive(segs, poses, noise=0.0)
+    res = _run(VectorMap.from_segments(segs), scans, poses[0])
+    err = [math.hypot(r.pose[0] - p[0], r.pose[1] - p[1]) for r, p in zip(res, poses)]
+    # exact but for the corner points a vector absorbs (within the point-to-line threshold)
+    assert max(err) < 1e-3 and np.median(err) < 2e-4
+    assert sum(r.status is Status.OK for r in res) > 0.9 * len(res)
+    assert all(r.status in (Status.OK, Status.SINGULAR) for r in res)
+
+
+def test_odometry_error_is_corrected_and_more_noise_gives_more_error():
+    segs = room_segments(10, 6)
+    poses = _line((2, 2), (8, 4.5), 300)
+    vm = VectorMap.from_segments(segs)
+    mean_err = {}
+    for noise in (0.002, 0.03):
+        scans = _drive(segs, poses, noise=noise, odom_noise=0.1, seed=3)
+        res = _run(vm, scans, (2.05, 1.95, poses[0][2] + 0.02))
+        e = np.array([math.hypot(r.pose[0] - p[0], r.pose[1] - p[1]) for r, p in zip(res, poses)])
+        odo = np.array([math.hypot(s.odom_pose[0] - p[0], s.odom_pose[1] - p[1]) for s, p in zip(scans, poses)])
+        mean_err[noise] = e[50:].mean()
+        assert e[50:].max() < 0.05 and odo[-1] > 5 * e[-1]
+    assert mean_err[0.002] < mean_err[0.03]
+
+
+def test_plain_corridor_corrects_across_and_in_heading_but_not_along():
+    # a 200 m corridor, 2 m wide: from the middle the ends are out of range
+    segs = np.array([[-100, 0, 100, 0], [100, 2, -100, 2]], float)
+    vm = VectorMap.from_segments(segs)
+    poses = _line((0, 1), (6, 1), 300)
+    scans = _drive(segs, poses, noise=0.01, seed=1)
+    init = (0.3, 1.06, 0.01)  # off along (0.3 m), across (6 cm) and in heading
+    res = _run(vm, scans, init, init_cov=np.diag([0.3**2, 0.1**2, 0.02**2]))
+    last = res[-1]
+    assert all(r.status is Status.SINGULAR for r in res)
+    assert abs(last.pose[1] - 1.0) < 0.01  # across: recovered
+    assert abs(wrap_angle(last.pose[2])) < 0.003  # heading: recovered
+    assert last.pose[0] - poses[-1][0] == pytest.approx(0.3, abs=0.02)  # along: the odometry's
+    sx, sy = math.sqrt(last.cov[0, 0]), math.sqrt(last.cov[1, 1])
+    # the along-corridor uncertainty grows with the distance driven; across it stays small
+    assert sx > math.sqrt(res[0].cov[0, 0]) >= 0.3
+    assert sy < 0.01
+    assert res[-1].estimate.observable.shape == (2, 3)
+
+
+def test_corridor_with_a_door_is_fully_observed():
+    segs = np.array(
+        [[-100, 0, 3, 0], [3, 0, 3, -0.3], [3, -0.3, 4, -0.3], [4, -0.3, 4, 0], [4, 0, 100, 0], [100, 2, -100, 2]],
+        float,
+    )
+    vm = VectorMap.from_segments(segs)
+    poses = _line((0, 1), (3, 1), 150)
+    scans = _drive(segs, poses, noise=0.01, seed=2)
+    res = _run(vm, scans, (0.2, 1.0, 0.0))
+    assert res[-1].status is Status.OK
+    assert abs(res[-1].pose[0] - poses[-1][0]) < 0.02
+    assert math.sqrt(res[-1].cov[0, 0]) < 0.05
+
+
+def test_bad_scans_keep_the_prediction():
+    segs = room_segments(10, 6)
+    vm = VectorMap.from_segments(segs)
+    loc = Localizer(vm, init_pose=(3, 3, 0))
+    bad = [
+        Scan(0.0, ANGLES, np.full(361, np.nan), odom_pose=(0, 0, 0)),
+        Scan(0.1, ANGLES, np.zeros(361), odom_pose=(0.01, 0, 0)),
+        Scan(0.2, ANGLES, np.full(361, np.inf), odom_pose=(0.02, 0, 0)),
+        Scan(0.3, ANGLES[:1], np.ones(1), odom_pose=(0.03, 0, 0)),
+        Scan(0.4, np.zeros(0), np.zeros(0), odom_pose=(0.04, 0, 0)),
+        Scan(0.5, ANGLES, np.random.default_rng(0).uniform(0, 8, 361), odom_pose=(0.05, 0, 0)),
+    ]
+    for s in bad:
+        r = loc.step(s)
+        assert r.status in (Status.TOO_FEW_MATCHES, Status.REJECTED)
+        np.testing.assert_allclose(r.pose, r.predicted_pose)
+    assert loc.pose[0] == pytest.approx(3.05)
+
+
+def test_prediction_grows_covariance_with_distance_and_turn():
+    p = MotionParams()
+    cov0 = np.zeros((3, 3))
+    _, c1 = predict((0, 0, 0), cov0, (0.1, 0, 0), p)
+    _, c2 = predict((0, 0, 0), cov0, (0.2, 0, 0), p)
+    _, c3 = predict((0, 0, 0), cov0, (0.0, 0, 0.5), p)
+    assert c2[0, 0] > c1[0, 0] > 0 and c2[2, 2] > c1[2, 2] > 0
+    assert c3[2, 2] == pytest.approx((p.rot_per_rot * 0.5) ** 2)
+    assert np.all(np.linalg.eigvalsh(c2) >= 0)
+
+
+def test_process_scan_is_pure():
+    segs = room_segments(10, 6)
+    vm = VectorMap.from_segments(segs)
+    s = _drive(segs, [(3, 3, 0.2)], noise=0.01)[0]
+    a = process_scan(s, vm, LocalizerParams(), (3.02, 2.99, 0.21), np.eye(3) * 1e-3)
+    b = process_scan(s, vm, LocalizerParams(), (3.02, 2.99, 0.21), np.eye(3) * 1e-3)
+    np.testing.assert_array_equal(a.pose, b.pose)
+    assert a.n_matches == 3 and a.n_scan_vectors == 3
+    assert set(a.timings_s) == {"extract", "match", "estimate", "total"}

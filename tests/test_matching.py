@@ -1,0 +1,123 @@
+import math
+
+import numpy as np
+from conftest import cast, room_segments
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vecloc.extraction import extract_vectors
+from vecloc.matching import candidate_box, match_full_search, match_vectors, segment_distance2
+from vecloc.params import MatchingParams
+from vecloc.scan import Scan, scan_points_xy
+from vecloc.spatial import build_grid_index
+from vecloc.vmap import VectorMap
+
+ANGLES = np.linspace(-np.pi / 2, np.pi / 2, 361)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    rx=st.floats(-5, 5),
+    ry=st.floats(-5, 5),
+    x1=st.floats(-5, 5),
+    y1=st.floats(-5, 5),
+    x2=st.floats(-5, 5),
+    y2=st.floats(-5, 5),
+)
+def test_eq8_distance_is_the_point_to_segment_distance(rx, ry, x1, y1, x2, y2):
+    if math.hypot(x2 - x1, y2 - y1) < 1e-3:
+        return
+    lam = np.linspace(0, 1, 20001)
+    pts = np.stack([x1 + lam * (x2 - x1), y1 + lam * (y2 - y1)], axis=1)
+    brute = ((pts - [rx, ry]) ** 2).sum(axis=1).min()
+    d2 = segment_distance2(np.array([rx, ry]), np.array([x1, y1]), np.array([x2, y2]))
+    assert d2 <= brute + 1e-12 and d2 >= brute - 1e-3 * math.hypot(x2 - x1, y2 - y1) * 10
+
+
+def test_end_points_resolve_collinear_ambiguity():
+    # Fig. 8: m1 and m5 on the same line; only the end-point distance tells which is closer
+    vm = VectorMap.from_segments([[0, 0, 2, 0], [5, 0, 7, 0]])
+    from vecloc.extraction import ScanVectors
+
+    s = ScanVectors(
+        np.array([[5.2, 0.05]]),
+        np.array([[6.5, 0.05]]),
+        np.array([1.3]),
+        np.array([0.01]),
+        np.array([50]),
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 2, 2)),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+    )
+    m = match_full_search(s, vm, MatchingParams(max_distance_m=3.0))
+    assert m.map_index.tolist() == [1]
+
+
+def test_direction_gate_separates_the_two_sides_of_a_wall():
+    # a thin wall drawn as two opposite vectors: a scan vector matches the side facing it
+    vm = VectorMap.from_segments([[4, 1, 0, 1], [0, 1.1, 4, 1.1]])
+    segs = vm.segments
+    pts = scan_points_xy(Scan(0.0, ANGLES, cast((2.0, -1.0, math.pi / 2), ANGLES, segs)), 0.05, 7.9)
+    v = extract_vectors(pts).transformed((2.0, -1.0, math.pi / 2))
+    m = match_full_search(v, vm, MatchingParams())
+    assert len(m) >= 1 and set(m.map_index.tolist()) == {0}
+
+
+def test_candidate_region_gives_the_same_matches_as_full_search():
+    rng = np.random.default_rng(0)
+    # many rooms on a grid: the candidate region keeps the matches and drops far vectors
+    segs = np.vstack([room_segments(8, 6, x0=10 * i, y0=8 * j) for i in range(12) for j in range(12)])
+    vm = VectorMap.from_segments(segs)
+    p = MatchingParams()
+    for _ in range(20):
+        i, j = rng.integers(0, 12, 2)
+        pose = (10 * i + rng.uniform(2, 6), 8 * j + rng.uniform(2, 4), rng.uniform(-np.pi, np.pi))
+        r = cast(pose, ANGLES, segs)
+        v = extract_vectors(scan_points_xy(Scan(0.0, ANGLES, r), 0.05, 7.9))
+        noisy = (pose[0] + 0.05, pose[1] - 0.05, pose[2] + 0.01)
+        vmap = v.transformed(noisy)
+        box = candidate_box(noisy, p, max_range_m=7.9)
+        a = match_vectors(vmap, vm, box, p)
+        b = match_full_search(vmap, vm, p)
+        assert a.map_index.tolist() == b.map_index.tolist()
+        assert len(a) >= 2
+        assert a.n_candidates < len(vm) / 10
+
+
+def test_candidate_box_contains_the_sensing_area_under_odometry_error():
+    p = MatchingParams(odom_error_x_m=0.2, odom_error_y_m=0.3, odom_error_phi_rad=0.1)
+    pose = (3.0, -2.0, 0.7)
+    box = candidate_box(pose, p, max_range_m=8.0)
+    rng = np.random.default_rng(2)
+    for _ in range(2000):
+        a = rng.uniform(-np.pi / 2, np.pi / 2)
+        r = rng.uniform(0, 8)
+        dx, dy, dphi = rng.uniform(-0.2, 0.2), rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1)
+        th = pose[2] + dphi
+        c, s = math.cos(th), math.sin(th)
+        lx, ly = r * math.cos(a) + dx, r * math.sin(a) + dy
+        gx, gy = pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly
+        assert box[0] <= gx <= box[2] and box[1] <= gy <= box[3]
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), m=st.integers(1, 400))
+def test_grid_index_equals_brute_force(seed, m):
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-50, 50, (m, 2))
+    end = start + rng.normal(0, 3, (m, 2))
+    idx = build_grid_index(start, end)
+    for _ in range(5):
+        c = rng.uniform(-60, 60, 2)
+        h = rng.uniform(0.1, 20, 2)
+        box = np.array([c[0] - h[0], c[1] - h[1], c[0] + h[0], c[1] + h[1]])
+        lo = np.minimum(start, end)
+        hi = np.maximum(start, end)
+        brute = np.flatnonzero(
+            (hi[:, 0] >= box[0]) & (lo[:, 0] <= box[2]) & (hi[:, 1] >= box[1]) & (lo[:, 1] <= box[3])
+        )
+        assert idx.query_box(box).tolist() == brute.tolist()
