@@ -77,7 +77,7 @@ def test_sequential_update_equals_batch_on_random_lines(theta, rho, n, seed):
     p = SegmentationParams(max_gap_m=2.0, max_seed_sigma_m=0.5, max_point_line_m=0.5, min_points=3, min_length_m=0.0)
     v = extract_vectors(pts, p)
     assert len(v) == 1 and v.n_points[0] == n
-    th, r, var = fit_line(pts)
+    th, r, _ = fit_line(pts)
     dth, drho = _same_line(v.theta_rad[0], v.rho_m[0], th, r)
     assert dth < 1e-7 and drho < 1e-7
 
