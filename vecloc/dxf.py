@@ -475,7 +475,7 @@ def read_dxf(
         n = sum(sum(c.values()) for c in bad.values())
         first_layer, c = next(iter(bad.items()))
         raise MapError(
-            f"{p}: {n} entit{'y' if n == 1 else 'ies'} on the chosen layers have non-finite coordinates "
+            f"{p}: {n} entit{'y has' if n == 1 else 'ies have'} non-finite coordinates on the chosen layers "
             f"(first: {next(iter(c))} on layer {first_layer})"
         )
     keep = [k for k, name in enumerate(acc.layer) if chosen(name)]
@@ -542,9 +542,10 @@ def read_dxf(
     if unit_source != "override":
         size = max(x1 - x0, y1 - y0)
         if not (_PLAUSIBLE_SIZE_M[0] <= size <= _PLAUSIBLE_SIZE_M[1]):
-            warnings.append(
+            warnings.insert(
+                0,
                 f"map is {x1 - x0:.3g} x {y1 - y0:.3g} m with units {unit_name} from {unit_source}: "
-                "implausible for a floor plan, pass --units"
+                "implausible for a floor plan, pass --units",
             )
     rep.update(
         layers_used=list(names), vectors=len(vm), bbox_m=[x0, y0, x1, y1], warnings=list(warnings), layers=layer_table
@@ -570,25 +571,30 @@ def write_dxf(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = 
     for name in vm.layer_names:
         if not name or not is_valid_layer_name(name):
             raise MapError(f"layer name {name!r} is not allowed in DXF (characters {_BAD_LAYER_CHARS.pattern})")
-    doc = ezdxf.new("R2010", setup=False)
-    doc.units = 6  # $INSUNITS: metres
-    doc.header["$MEASUREMENT"] = 1  # metric
-    for name in vm.layer_names:
-        if name not in doc.layers:
-            doc.layers.add(name)
-    msp = doc.modelspace()
-    names = vm.layer_names
-    for (x1, y1, x2, y2), li in zip(seg.tolist(), vm.layer_ids.tolist()):
-        msp.add_line((x1, y1), (x2, y2), dxfattribs={"layer": names[li]})
-    if len(vm):
-        x0, y0, xe, ye = vm.bbox_m
-        doc.header["$EXTMIN"] = (x0, y0, 0.0)
-        doc.header["$EXTMAX"] = (xe, ye, 0.0)
+    with _ezdxf_messages():  # ezdxf logs what it sets up; nothing for the user
+        doc = ezdxf.new("R2010", setup=False)
+        doc.units = 6  # $INSUNITS: metres
+        doc.header["$MEASUREMENT"] = 1  # metric
+        for name in vm.layer_names:
+            if name not in doc.layers:
+                doc.layers.add(name)
+        msp = doc.modelspace()
+        names = vm.layer_names
+        for (x1, y1, x2, y2), li in zip(seg.tolist(), vm.layer_ids.tolist()):
+            msp.add_line((x1, y1), (x2, y2), dxfattribs={"layer": names[li]})
+        if len(vm):
+            x0, y0, xe, ye = vm.bbox_m
+            doc.header["$EXTMIN"] = (x0, y0, 0.0)
+            doc.header["$EXTMAX"] = (xe, ye, 0.0)
     directory = p.parent if str(p.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{p.name}.", suffix=".tmp")
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
     try:
-        doc.saveas(tmp)
+        os.chmod(tmp, 0o666 & ~umask)  # the permissions of a plainly created file, not mkstemp's 0600
+        with _ezdxf_messages():
+            doc.saveas(tmp)
         os.replace(tmp, p)
     except OSError as err:
         Path(tmp).unlink(missing_ok=True)
