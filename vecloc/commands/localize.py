@@ -1,0 +1,148 @@
+"""``vecloc localize``: run the localizer over a log and write the trajectory (CSV, optionally TUM)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import os
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from vecloc.errors import LogError, OutputError, ParameterError
+from vecloc.geometry import yaw_to_quaternion
+from vecloc.localizer import Localizer
+from vecloc.logs import read_scans
+from vecloc.params import LocalizerParams, load_params
+from vecloc.progress import progress
+from vecloc.vmap import load_map
+
+log = logging.getLogger("vecloc")
+
+CSV_HEADER = [
+    "t",
+    "x",
+    "y",
+    "theta",
+    "cov_xx",
+    "cov_xy",
+    "cov_xtheta",
+    "cov_yy",
+    "cov_ytheta",
+    "cov_thetatheta",
+    "n_scan_vectors",
+    "n_matches",
+    "status",
+]
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """``X,Y,THETA`` [m, m, rad] -> a tuple; a clear error otherwise."""
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ParameterError(f"--init must be X,Y,THETA (metres, metres, radians), got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("localize", help="localize a robot through a log against a vector map")
+    p.add_argument("--map", required=True, type=Path, help="vector map (.json, or .dxf)")
+    p.add_argument("--layers", nargs="+", default=None, help="DXF layers (names or patterns) that form the map")
+    p.add_argument(
+        "--log", required=True, type=Path, help="CARMEN log (.clf/.log, plain or gzip), ROS bag, LMS200 capture"
+    )
+    p.add_argument(
+        "--init", type=parse_pose, default=None, help="start pose X,Y,THETA; default: the first odometry pose"
+    )
+    p.add_argument("--params", type=Path, default=None, help="parameter file (.json or .toml)")
+    p.add_argument("--out", required=True, type=Path, help="trajectory CSV")
+    p.add_argument("--tum", type=Path, default=None, help="also write the trajectory in TUM format")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.set_defaults(func=run)
+
+
+class _AtomicText:
+    """A text file written under a temporary name and renamed over ``path`` only on success."""
+
+    def __init__(self, path: Path, force: bool) -> None:
+        if path.exists() and not force:
+            raise OutputError(f"{path} exists; pass --force to overwrite it")
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise OutputError(f"output folder {parent} does not exist")
+        self.path = path
+        fd, self.tmp = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=".part")
+        self.fh = os.fdopen(fd, "w", newline="")
+
+    def commit(self) -> None:
+        self.fh.close()
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        self.fh.close()
+        Path(self.tmp).unlink(missing_ok=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    params = load_params(args.params) if args.params else LocalizerParams()
+    options = {"layers": args.layers} if args.layers else {}
+    vm = load_map(args.map, **options)
+    scans, stats = read_scans(args.log)
+    if stats.skipped:
+        log.warning("%s: %s", args.log, stats.summary())
+    init = args.init
+    if init is None:
+        first = next((s.odom_pose for s in scans if s.odom_pose is not None), None)
+        if first is None:
+            raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA")
+        init = first
+    outputs = [_AtomicText(args.out, args.force)]
+    if args.tum:
+        outputs.append(_AtomicText(args.tum, args.force))
+    counts: Counter[str] = Counter()
+    times = []
+    try:
+        writer = csv.writer(outputs[0].fh)
+        writer.writerow(CSV_HEADER)
+        loc = Localizer(vm, params, init_pose=init)
+        for scan in progress(scans, label="localize"):
+            r = loc.step(scan)
+            c = r.cov
+            x, y, th = (float(v) for v in r.pose)
+            writer.writerow(
+                [
+                    f"{r.t:.6f}",
+                    f"{x:.6f}",
+                    f"{y:.6f}",
+                    f"{th:.6f}",
+                    *(f"{v:.6e}" for v in (c[0, 0], c[0, 1], c[0, 2], c[1, 1], c[1, 2], c[2, 2])),
+                    r.n_scan_vectors,
+                    r.n_matches,
+                    r.status.value,
+                ]
+            )
+            if args.tum:
+                qx, qy, qz, qw = yaw_to_quaternion(th)
+                outputs[1].fh.write(f"{r.t:.6f} {x:.6f} {y:.6f} 0.0 {qx:.6f} {qy:.6f} {qz:.6f} {qw:.6f}\n")
+            counts[r.status.value] += 1
+            times.append(r.timings_s["total"])
+        for o in outputs:
+            o.commit()
+    except BaseException:
+        for o in outputs:
+            o.abort()
+        raise
+    summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+    print(
+        f"vecloc: {len(scans)} scans ({summary}); median {np.median(times) * 1e3:.3f} ms per scan; wrote {args.out}",
+        file=sys.stderr,
+    )
+    return 0
