@@ -103,6 +103,37 @@ def _line_from_sums(n, sx, sy, sxx, syy, sxy):
     return theta, rho, max(var, 0.0)
 
 
+@nb.njit(cache=True, inline="always")
+def _normal_from_sums(n, sx, sy, sxx, syy, sxy):
+    """Unit normal (nx, ny) and offset rho of the line of eq. 31, without trigonometry.
+
+    The normal of the least-squares line is the eigenvector of the smallest eigenvalue of the
+    points' scatter matrix; theta = atan2(ny, nx) is eq. 31's angle (up to the sign of the normal).
+    Used inside the growth loop, where eq. 33's atan2, cos and sin per point would dominate.
+    """
+    mx = sx / n
+    my = sy / n
+    a = sxx - n * mx * mx
+    c = syy - n * my * my
+    b = sxy - n * mx * my
+    half = 0.5 * (a - c)
+    lam = 0.5 * (a + c) - np.sqrt(half * half + b * b)
+    # (b, lam - a) and (lam - c, b) are both eigenvectors; take the better-conditioned one
+    if abs(lam - a) > abs(lam - c):
+        nx = b
+        ny = lam - a
+    else:
+        nx = lam - c
+        ny = b
+    norm = np.sqrt(nx * nx + ny * ny)
+    if norm == 0.0:
+        # isotropic scatter (coincident points): any direction; keep the x axis
+        return 1.0, 0.0, mx
+    nx /= norm
+    ny /= norm
+    return nx, ny, mx * nx + my * ny
+
+
 @nb.njit(cache=True)
 def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out):
     """Fill ``out`` (rows of _NCOL) with the vectors found; return how many."""
@@ -133,8 +164,7 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
         if var > max_seed_var:
             i += 1
             continue
-        c = np.cos(theta)
-        s = np.sin(theta)
+        nx, ny, rho = _normal_from_sums(n, sx, sy, sxx, syy, sxy)
         last = i + 2
         # grow while the next point is close to the previous one and to the line
         while last + 1 < n_pts:
@@ -143,7 +173,7 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
             dy = py[j] - py[last]
             if dx * dx + dy * dy > gap2:
                 break
-            if abs(px[j] * c + py[j] * s - rho) > max_pl:
+            if abs(px[j] * nx + py[j] * ny - rho) > max_pl:
                 break
             # sequential update (eq. 32-34): O(1) per point
             n += 1.0
@@ -152,10 +182,12 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
             sxx += px[j] * px[j]
             syy += py[j] * py[j]
             sxy += px[j] * py[j]
-            theta, rho, var = _line_from_sums(n, sx, sy, sxx, syy, sxy)
-            c = np.cos(theta)
-            s = np.sin(theta)
+            nx, ny, rho = _normal_from_sums(n, sx, sy, sxx, syy, sxy)
             last = j
+        # theta, rho and sigma^2 of the final line (eq. 31, 34)
+        theta, rho, var = _line_from_sums(n, sx, sy, sxx, syy, sxy)
+        c = np.cos(theta)
+        s = np.sin(theta)
         # end points: perpendicular feet of the first and last points
         t1 = -px[i] * s + py[i] * c
         t2 = -px[last] * s + py[last] * c
