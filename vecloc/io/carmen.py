@@ -243,7 +243,7 @@ def format_scan(scan: Scan, *, host: str = "vecloc", logger_t: float | None = No
     lp = f"{laser[0]:.6f} {laser[1]:.6f} {laser[2]:.6f}"
     fov = step * (n - 1) if n > 1 else 0.0
     return (
-        f"ROBOTLASER1 0 {a[0]:.6f} {fov:.6f} {step:.6f} {scan.max_range_m:.6f} 0.010000 0 {n} {ranges} 0 "
+        f"ROBOTLASER1 0 {a[0]:.9f} {fov:.9f} {step:.9f} {scan.max_range_m:.6f} 0.010000 0 {n} {ranges} 0 "
         f"{lp} {p} 0.000000 0.000000 0.000000 0.000000 0.000000 {scan.t:.6f} {host} {lt:.6f}"
     )
 
