@@ -16,6 +16,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     loc.add_argument("--seed", type=int, default=1)
     loc.set_defaults(func=_localize)
 
+    ext = bsub.add_parser("extract", help="vectors per scan and extraction time per scan on real logs")
+    ext.add_argument("logs", nargs="+", type=Path, help="logs (CARMEN, ROS bag, LMS200 capture)")
+    ext.set_defaults(func=_extract)
+
     for name, quick in (("quick", True), ("paper", False)):
         q = bsub.add_parser(name, help=("small" if quick else "full") + " reproduction of the paper's experiments")
         q.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
@@ -27,6 +31,39 @@ def _localize(args: argparse.Namespace) -> int:
     from vecloc.bench.localize import main
 
     return main(args)
+
+
+def _extract(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from vecloc.extraction import extract_vectors, split_and_merge
+    from vecloc.logs import read_scans
+    from vecloc.params import SegmentationParams
+    from vecloc.scan import scan_points_xy
+
+    p = SegmentationParams()
+    for path in args.logs:
+        scans, _ = read_scans(path)
+        counts, t_seq, t_sm = [], [], []
+        for s in scans:
+            pts = scan_points_xy(s, p.min_range_m, p.max_range_m)
+            t0 = time.perf_counter()
+            v = extract_vectors(pts, p)
+            t1 = time.perf_counter()
+            split_and_merge(pts, p)
+            t2 = time.perf_counter()
+            counts.append(len(v))
+            t_seq.append(t1 - t0)
+            t_sm.append(t2 - t1)
+        c = np.array(counts)
+        print(
+            f"{path.name}: {len(scans)} scans x {scans[0].n_beams} beams; vectors per scan mean {c.mean():.1f} "
+            f"median {np.median(c):.0f} max {c.max()}; extraction per scan median {np.median(t_seq) * 1e6:.1f} us "
+            f"(split-and-merge {np.median(t_sm) * 1e6:.1f} us)"
+        )
+    return 0
 
 
 def _paper(args: argparse.Namespace) -> int:
