@@ -22,6 +22,7 @@ from enum import StrEnum
 import numba as nb
 import numpy as np
 
+from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import relative, wrap_angle
@@ -204,13 +205,16 @@ class Localizer:
         self.params = params
 
     def predict_for(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
-        """The pose and covariance predicted for ``scan`` from its odometry (state unchanged)."""
+        """The pose and covariance predicted for ``scan`` from its odometry.
+
+        The state is unchanged, except that a localizer without an initial pose starts at the
+        scan's odometry pose (map and odometry frames coincide at the start).
+        """
         if self.pose is None:
             if scan.odom_pose is None:
-                from vecloc.errors import EstimationError
-
                 raise EstimationError("the localizer has no initial pose and the scan has no odometry")
             self.reset(scan.odom_pose)
+        assert self.pose is not None
         if scan.odom_pose is None or self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
         delta = relative(self._last_odom, scan.odom_pose)
@@ -222,7 +226,8 @@ class Localizer:
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         if scan.odom_pose is not None:
-            self._last_odom = tuple(float(v) for v in scan.odom_pose)
+            ox, oy, oth = scan.odom_pose
+            self._last_odom = (float(ox), float(oy), float(oth))
         return res
 
 

@@ -204,8 +204,10 @@ def field_specs() -> list[FieldSpec]:
     for stage, stage_cls in _STAGES.items():
         for f in dataclasses.fields(stage_cls):
             m = f.metadata
+            default = f.default
+            assert isinstance(default, int | float | bool)
             specs.append(
-                FieldSpec(stage, f.name, f.default, m["unit"], m["min"], m["max"], m["doc"], m["step"], type(f.default))
+                FieldSpec(stage, f.name, default, m["unit"], m["min"], m["max"], m["doc"], m["step"], type(default))
             )
     return specs
 

@@ -46,7 +46,7 @@ class VectorMap:
 
     start_xy: np.ndarray
     end_xy: np.ndarray
-    layer_ids: np.ndarray | None = None
+    layer_ids: np.ndarray = None  # type: ignore[assignment]  # None: all on layer 0
     layer_names: tuple[str, ...] = ("0",)
     meta: dict = field(default_factory=dict)
 

@@ -59,10 +59,10 @@ def accuracy(
         times.append(r.timings_s["total"])
         o = np.asarray(scan.odom_pose) - truth
         odo.append(math.hypot(o[0], o[1]))
-    err = np.array(err)
-    sig = np.array(sig)
-    pos = np.hypot(err[:, 0], err[:, 1])
-    inside = (np.abs(err) <= 3 * sig).mean(axis=0)
+    e_arr = np.array(err)
+    s_arr = np.array(sig)
+    pos = np.hypot(e_arr[:, 0], e_arr[:, 1])
+    inside = (np.abs(e_arr) <= 3 * s_arr).mean(axis=0)
     return {
         "world": world_name,
         "scans": len(pos),
@@ -71,13 +71,13 @@ def accuracy(
         "map_vectors": len(run.map),
         "mean_position_error_m": float(pos.mean()),
         "max_position_error_m": float(pos.max()),
-        "mean_heading_error_deg": float(np.degrees(np.abs(err[:, 2]).mean())),
+        "mean_heading_error_deg": float(np.degrees(np.abs(e_arr[:, 2]).mean())),
         "lost_scans": int((pos > 0.5).sum()),
         "inside_3sigma": {"x": float(inside[0]), "y": float(inside[1]), "theta": float(inside[2])},
         "rms_error_over_sigma": dict(
             zip(
                 ("x", "y", "theta"),
-                np.sqrt(np.mean((err / np.maximum(sig, 1e-12)) ** 2, axis=0)).round(3).tolist(),
+                np.sqrt(np.mean((e_arr / np.maximum(s_arr, 1e-12)) ** 2, axis=0)).round(3).tolist(),
                 strict=True,
             )
         ),
@@ -116,7 +116,7 @@ def pipeline_speed(*, seed: int = 1, n_scans: int = 1500, big: int = 100_000) ->
     large = tiled_map(run.map, big)
     loc = Localizer(small, params, init_pose=run.truth_xyt[0])
     steps = [loc.step(s) for s in run.scans]
-    out = {}
+    out: dict = {}
     for name, vm in (("map_200", small), (f"map_{big}", large)):
         _ = vm.index  # the index is built with the map, not per scan
         for s, r in zip(run.scans[:50], steps[:50], strict=True):  # warm up

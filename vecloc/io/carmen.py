@@ -15,7 +15,7 @@ import io
 import logging
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TextIO
 
@@ -94,7 +94,7 @@ class CarmenReader:
             self.stats.other += 1
             return None
         try:
-            rec = parser(fields)
+            rec: Scan | OdomRecord = parser(fields)
         except (ValueError, IndexError) as err:
             self.stats.skip(where, f"malformed {kind} line ({err})")
             return None
@@ -141,7 +141,7 @@ def _parse_flaser(f: list[str]) -> Scan:
     rest = f[2 + n :]
     if len(rest) < 9:
         raise ValueError("pose or timestamp fields missing")
-    odom = tuple(float(v) for v in rest[3:6])
+    odom = (float(rest[3]), float(rest[4]), float(rest[5]))
     _finite(list(odom), "pose")
     step = math.pi / (n - 1) if n > 1 else 0.0
     angles = -math.pi / 2 + step * np.arange(n)
@@ -168,8 +168,8 @@ def _parse_robotlaser(f: list[str]) -> Scan:
     rest = f[k + 1 + n_rem :]
     if n_rem < 0 or len(rest) < 6 + 5 + 3:
         raise ValueError("pose or timestamp fields missing")
-    laser = tuple(float(v) for v in rest[0:3])
-    robot = tuple(float(v) for v in rest[3:6])
+    laser = (float(rest[0]), float(rest[1]), float(rest[2]))
+    robot = (float(rest[3]), float(rest[4]), float(rest[5]))
     _finite(list(laser + robot), "pose")
     offset = _relative(robot, laser)
     if math.hypot(offset[0], offset[1]) > 2.0:
@@ -196,7 +196,7 @@ def _parse_rawlaser(f: list[str]) -> Scan:
     return Scan(_timestamp(f), start + res * np.arange(n), ranges, max_range_m=max_range, meta={"type": f[0]})
 
 
-_PARSERS = {
+_PARSERS: dict[str, Callable[[list[str]], Scan | OdomRecord]] = {
     "ODOM": _parse_odom,
     "FLASER": _parse_flaser,
     "RLASER": _parse_flaser,
