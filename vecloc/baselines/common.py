@@ -58,19 +58,24 @@ class OdometryPredictor:
 
 
 def run_proposed(vector_map, scans: Iterable[Scan], params=None, init_pose=None) -> BaselineRun:
-    """The proposed method (:func:`vecloc.localizer.run_localizer`) in the comparison's record."""
+    """The proposed method (:func:`vecloc.localizer.run_localizer`) in the comparison's record;
+    ``meta["timings_s"]`` holds the per-step times (extract, match, estimate, total) of every scan."""
     from vecloc.localizer import iter_localizer
 
     poses, covs, status, times = [], [], [], []
+    steps: dict[str, list[float]] = {}
     for res in iter_localizer(vector_map, scans, params, init_pose):
         poses.append(res.pose)
         covs.append(res.cov)
         status.append(str(res.status))
         times.append(res.timings_s.get("total", np.nan))
+        for k, v in res.timings_s.items():
+            steps.setdefault(k, []).append(v)
     return BaselineRun(
         "proposed",
         np.array(poses).reshape(-1, 3),
         np.array(covs).reshape(-1, 3, 3),
         status,
         np.array(times),
+        {"timings_s": {k: np.array(v) for k, v in steps.items()}},
     )
