@@ -303,12 +303,27 @@ def _result(pose_pred, out) -> PoseEstimate:
     return PoseEstimate(pose, corr, cov, observable, bool(singular), ok, res, float(cost), int(n_roots))
 
 
-def estimate_pairs(pose_pred: np.ndarray, vectors, weights: np.ndarray, scan_index: np.ndarray, vm, map_index: np.ndarray,
-                   params: EstimationParams) -> PoseEstimate:
+def estimate_pairs(
+    pose_pred: np.ndarray,
+    vectors,
+    weights: np.ndarray,
+    scan_index: np.ndarray,
+    vm,
+    map_index: np.ndarray,
+    params: EstimationParams,
+) -> PoseEstimate:
     """:func:`estimate_pose` for robot-frame scan vectors placed at ``pose_pred`` (the localizer's path)."""
     rel, nrm, rho, w, pcov = _prepare(
-        pose_pred, vectors.start_xy, vectors.end_xy, vectors.start_cov, vectors.end_cov, weights, scan_index,
-        vm.start_xy, vm.end_xy, map_index,
+        pose_pred,
+        vectors.start_xy,
+        vectors.end_xy,
+        vectors.start_cov,
+        vectors.end_cov,
+        weights,
+        scan_index,
+        vm.start_xy,
+        vm.end_xy,
+        map_index,
     )
     return _result(pose_pred, _solve(rel, nrm, rho, w, pcov, params.singular_ratio, params.map_sigma_m**2))
 

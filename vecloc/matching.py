@@ -57,8 +57,13 @@ def candidate_box(
     psi_G is their axis-aligned bounding box.
     """
     return _candidate_box(
-        np.asarray(pose_xyt, np.float64), params.odom_error_x_m, params.odom_error_y_m, params.odom_error_phi_rad,
-        float(max_range_m), float(fov_min_rad), float(fov_max_rad),
+        np.asarray(pose_xyt, np.float64),
+        params.odom_error_x_m,
+        params.odom_error_y_m,
+        params.odom_error_phi_rad,
+        float(max_range_m),
+        float(fov_min_rad),
+        float(fov_max_rad),
     )
 
 
