@@ -152,6 +152,19 @@ def _fan_scan(n_segments: int, rng: np.random.Generator) -> np.ndarray:
     return np.stack([r * np.cos(angles), r * np.sin(angles)], axis=1)
 
 
+def _best_mean_us(fn, items, repeats: int = 5) -> float:
+    """Mean time per item [us] of ``fn`` over ``items``: the best of ``repeats`` passes (as timeit
+    does), so that other processes on the machine inflate the figure as little as possible."""
+    fn(items[0])
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for it in items:
+            fn(it)
+        best = min(best, (time.perf_counter() - t0) / len(items))
+    return best * 1e6
+
+
 def _kernel_sequential(points: np.ndarray, p: SegmentationParams) -> int:
     from vecloc.extraction import _NCOL, _sequential
 
@@ -182,19 +195,12 @@ def extraction_timing(segments=(10, 20, 30, 40, 50), runs: int = 1000, seed: int
         found = {}
         times = {}
         for name, fn in (("sequential", extract_vectors), ("split_and_merge", split_and_merge)):
-            fn(scans[0], p)
-            t0 = time.perf_counter()
-            counts = [len(fn(s, p)) for s in scans]
-            times[name] = (time.perf_counter() - t0) / runs * 1e6
-            found[name] = float(np.mean(counts))
+            found[name] = float(np.mean([len(fn(s, p)) for s in scans]))
+            times[name] = _best_mean_us(lambda s, fn=fn: fn(s, p), scans)
         # the segmentation kernels alone (without the covariances and the result table, common to both)
         kern = {}
         for name, kfn in (("sequential", _kernel_sequential), ("split_and_merge", _kernel_split_merge)):
-            kfn(scans[0], p)
-            t0 = time.perf_counter()
-            for s in scans:
-                kfn(s, p)
-            kern[name] = (time.perf_counter() - t0) / runs * 1e6
+            kern[name] = _best_mean_us(lambda s, kfn=kfn: kfn(s, p), scans)
         rows.append(
             {
                 "segments": n,
@@ -226,14 +232,8 @@ def matching_timing(sizes=(100, 1_000, 10_000, 100_000), repeats: int = 200, see
         vm = tiled_map(run.map, n)
         _ = vm.index
         t = {}
-        for name in ("full_search", "candidate_region"):
-            t0 = time.perf_counter()
-            for v, box in prepared:
-                if name == "full_search":
-                    match_full_search(v, vm, mp)
-                else:
-                    match_vectors(v, vm, box, mp)
-            t[name] = (time.perf_counter() - t0) / len(prepared) * 1e6
+        t["full_search"] = _best_mean_us(lambda vb, vm=vm: match_full_search(vb[0], vm, mp), prepared)
+        t["candidate_region"] = _best_mean_us(lambda vb, vm=vm: match_vectors(vb[0], vm, vb[1], mp), prepared)
         rows.append(
             {"map_vectors": len(vm), "full_search_us": t["full_search"], "candidate_region_us": t["candidate_region"]}
         )
