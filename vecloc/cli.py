@@ -34,7 +34,10 @@ def _register_all(sub: argparse._SubParsersAction) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="vecloc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="vecloc",
+        description="Map-based localization of mobile robots with 2D laser range finders by vector matching.",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _register_all(sub)
