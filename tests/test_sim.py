@@ -13,6 +13,7 @@ from vecloc.sim.worlds import (
     MIN_CLEARANCE_M,
     clean_world,
     cluttered_world,
+    corridor_world,
     load_world,
     path_clearance_m,
     rect_xy,
@@ -209,3 +210,14 @@ def test_dxf_round_trip(tmp_path):
     np.testing.assert_allclose(back.map.segments, w.map.segments, atol=1e-9)
     np.testing.assert_allclose(back.obstacles_xy, w.obstacles_xy, atol=1e-9)
     np.testing.assert_allclose(back.path_xy, w.path_xy, atol=1e-9)
+
+
+def test_corridor_world_like_the_real_run():
+    w = corridor_world()
+    assert w.map.meta["doors"] == 41
+    assert abs(w.path_length_m - 135.0) < 1.0
+    assert path_clearance_m(w.path_xy, w.obstacles_xy) >= MIN_CLEARANCE_M
+    seg = w.map.segments
+    assert 0.5 * np.sum(seg[:, 0] * seg[:, 3] - seg[:, 2] * seg[:, 1]) > 0  # counter-clockwise
+    run = simulate_run(w, SimConfig(), max_scans=200)
+    assert run.obstacle_ratio < 0.1

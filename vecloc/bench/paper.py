@@ -120,13 +120,15 @@ def _commit() -> str:
     return head + (" (with uncommitted changes under vecloc/)" if dirty else "")
 
 
-def _pin_one_core() -> int | None:
+def _pin_one_core() -> tuple[int | None, set[int] | None]:
+    """Run on one core (timings are per core); returns it and the affinity to restore."""
     try:
-        core = sorted(os.sched_getaffinity(0))[-1]
+        before = set(os.sched_getaffinity(0))
+        core = sorted(before)[-1]
         os.sched_setaffinity(0, {core})
-        return core
+        return core, before
     except (AttributeError, OSError):
-        return None
+        return None, None
 
 
 # -- experiments ------------------------------------------------------------------------------------------
@@ -180,6 +182,37 @@ def _localization(quick: bool, seed: int, log) -> tuple[dict, dict, dict]:
         detail[world.name] = {m: _average(rows) for m, rows in per_method.items()}
         detail[world.name]["obstacle_ratio_per_seed"] = world_ratios
     return ratios, detail, keep
+
+
+def _corridor(quick: bool, seed: int, log) -> tuple[dict, dict]:
+    """The proposed method through the 135 m corridor (the paper's real run, Sec. 3.2)."""
+    from vecloc.baselines.common import run_proposed
+    from vecloc.progress import progress
+    from vecloc.sim.simulate import SimConfig, simulate_run
+    from vecloc.sim.worlds import corridor_world
+
+    stride = 6 if quick else 1
+    world = corridor_world()
+    run = simulate_run(world, SimConfig(seed=seed))
+    view = {
+        "scans": run.scans[::stride],
+        "truth": run.truth_xyt[::stride],
+        "times": run.times_s[::stride],
+        "odom": run.odom_xyt[::stride],
+    }
+    res = run_proposed(
+        run.map, progress(view["scans"], label=f"{'corridor proposed':<24}"), None, tuple(run.truth_xyt[0])
+    )
+    met = method_metrics(res.poses, res.covs, view["truth"], res.times_s, res.status)
+    met |= {
+        "path_m": world.path_length_m,
+        "doors": int(world.map.meta.get("doors", 0)),
+        "map_vectors": len(world.map),
+        "obstacle_ratio": run.obstacle_ratio,
+        "scans_simulated": len(run.scans),
+    }
+    log(f"corridor: mean {met['mean_position_error_m'] * 1e3:.2f} mm, max {met['max_position_error_m'] * 1e3:.1f} mm")
+    return met, {"world": world, "run": run, "results": {"proposed": res}, **view}
 
 
 def _table6(keep: dict) -> dict:
@@ -258,19 +291,22 @@ def _figures(fig_dir: Path, keep: dict, table2: list[dict], table3: list[dict]) 
             lim = np.percentile(np.abs(np.r_[err[:, i], 3 * sig[:, i]]) * scale, 99.5) * 1.2
             axs[i].set_ylim(-lim, lim)
         axs[0].legend(loc="upper right")
-        axs[0].set_title(f"Proposed method, {name} world: error and +-3 sigma bounds (Fig. 14)")
+        fig_no = "Fig. 19" if name == "corridor" else "Fig. 14"
+        axs[0].set_title(f"Proposed method, {name} world: error and +-3 sigma bounds ({fig_no})")
         axs[-1].set_xlabel("time [s]")
-        save(fig, f"fig14_error_bounds_{name}.png")
+        save(fig, f"fig14_error_bounds_{name}.png" if name != "corridor" else "fig19_bounds_corridor.png")
 
         # position error of the three methods
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for m, style in zip(METHODS, ("C0-", "C1-", "C2-")):
+            if m not in res:
+                continue
             e = np.hypot(*(res[m].poses[:, :2] - truth[:, :2]).T)
             ax.semilogy(t, np.maximum(e, 1e-5), style, lw=0.8, label=f"{m} (mean {e.mean() * 1e3:.1f} mm)")
-        ax.set(xlabel="time [s]", ylabel="position error [m]", title=f"{name} world: position error (Table 5)")
+        ax.set(xlabel="time [s]", ylabel="position error [m]", title=f"{name} world: position error")
         ax.grid(alpha=0.3, which="both")
         ax.legend(loc="lower right")
-        save(fig, f"table5_error_{name}.png")
+        save(fig, f"table5_error_{name}.png" if name != "corridor" else "error_corridor.png")
 
         # Fig. 18: trajectory and scans at the estimated poses over the map
         w = k["world"]
@@ -391,6 +427,22 @@ def _report(res: dict, figures: list[str]) -> str:
             f"{r['total']['mean_ms']:.3f} / {r['total']['median_ms']:.3f} / {r['total']['p95_ms']:.3f} | "
             f"{r['lms200_transfer_ms']:.2f} | {r['transfer_plus_localization_ms']:.2f} | {r['scan_period_ms']:.2f} |"
         )
+    c = res["corridor"]
+    ins = c.get("inside_3sigma", {"x": np.nan, "y": np.nan, "theta": np.nan})
+    singular = c["status"].get("singular", 0) / max(c["scans"], 1)
+    lines += [
+        "",
+        "## The real run's stand-in: a 135 m corridor (Table 6, Figs. 18, 19)",
+        "",
+        f"The paper's real run (135 m, two corners, 41 doors, 14,838 scans) has no public data; this simulated "
+        f"corridor has the same length, corners and doors ({c['doors']} doors, most closed: an 8 cm recess; "
+        f"{c['map_vectors']} map vectors, obstacle ratio {c['obstacle_ratio'] * 100:.1f} %, "
+        f"{c['scans_simulated']:,} scans). Proposed method: mean position error "
+        f"{c['mean_position_error_m'] * mm:.2f} mm, max {c['max_position_error_m'] * mm:.1f} mm, "
+        f"{singular * 100:.0f} % of the scans singular (only parallel walls matched), true error inside the "
+        f"3-sigma bounds on {ins['x'] * 100:.1f} / {ins['y'] * 100:.1f} / {ins['theta'] * 100:.1f} % of the scans "
+        "(x / y / theta).",
+    ]
     lines += [
         "",
         "The transfer time is the LMS200's 733-byte scan telegram at 500 kbaud (10 bits per byte); the paper "
@@ -404,9 +456,8 @@ def _report(res: dict, figures: list[str]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run the bench; ``args.out`` (directory), ``args.quick``, ``args.seed``."""
-    from vecloc.bench.localize import extraction_timing, matching_timing
-
+    """Run the bench; ``args.out`` (directory), ``args.quick``, ``args.seed`` (and optionally
+    ``args.pin_core``, default true: time on one core, restored afterwards)."""
     t_start = time.perf_counter()
     out: Path = Path(args.out)
     try:
@@ -414,12 +465,22 @@ def main(args: argparse.Namespace) -> int:
     except OSError as err:
         raise OutputError(f"cannot create {out}: {err.strerror}") from err
     quick = bool(args.quick)
-    core = _pin_one_core()
+    core, affinity = _pin_one_core() if getattr(args, "pin_core", True) else (None, None)
+    try:
+        return _main(args, out, quick, core, t_start)
+    finally:
+        if affinity is not None:
+            os.sched_setaffinity(0, affinity)
+
+
+def _main(args: argparse.Namespace, out: Path, quick: bool, core: int | None, t_start: float) -> int:
+    from vecloc.bench.localize import extraction_timing, matching_timing
 
     def log(msg: str) -> None:
         print(f"bench: {msg}", file=sys.stderr, flush=True)
 
     ratios, detail, keep = _localization(quick, int(args.seed), log)
+    corridor, keep["corridor"] = _corridor(quick, int(args.seed), log)
     log("table 2 (extraction timing)")
     runs2 = 100 if quick else 1000
     table2 = extraction_timing(runs=runs2, seed=int(args.seed))
@@ -443,6 +504,7 @@ def main(args: argparse.Namespace) -> int:
         "table2_runs": runs2,
         "table3": table3,
         "table6": table6,
+        "corridor": corridor,
         "sim_config": asdict(next(iter(keep.values()))["run"].config),
         "figures": figures,
     }
