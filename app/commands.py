@@ -1,0 +1,139 @@
+"""``vecloc serve`` (the dashboard) and ``vecloc export`` (a run as a static page).
+
+vecloc serve                                   # corridor map, simulated trial on a loop
+vecloc serve --log run.clf --map maps/corridor.dxf --params tuned.json
+vecloc serve --lms200 /dev/pts/5 --baud 500000 --map maps/corridor.dxf
+vecloc serve --measure                         # print latency / replay / live figures, no browser
+vecloc export --log run.clf --map maps/corridor.dxf --out static/run.html
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import signal
+import threading
+
+from vecloc.errors import VeclocError
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+
+class ServeError(VeclocError):
+    """Bad ``vecloc serve`` / ``vecloc export`` arguments."""
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, th = (float(v) for v in text.replace(",", " ").split())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected 'x,y,theta' [m, m, rad], got {text!r}") from err
+    return (x, y, th)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "serve",
+        help="the dashboard: replay or live localization with real-time tuning in the browser",
+        description="Start the dashboard (a viser server). With no source it opens the corridor map and a "
+        "simulated trial replaying on a loop.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--map", dest="map_path", help="map file (DXF or JSON)")
+    p.add_argument("--layers", help="DXF layers to use, comma-separated (default: all)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--log", dest="log_path", help="replay this log (CARMEN, ROS bag, LMS200 capture, recording)")
+    src.add_argument("--trial", default="corridor", choices=("corridor", "clean", "cluttered"), help="simulated trial")
+    src.add_argument("--lms200", dest="lms200_port", metavar="PORT", help="live LMS200 on this serial port / pty")
+    p.add_argument("--baud", type=int, default=500000, help="LMS200 baud rate (default 500000)")
+    p.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML) to start with")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
+    p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("--max-scans", type=int, help="limit the simulated trial to this many scans")
+    p.add_argument("--record-dir", default="recordings", help="where live recordings go (default recordings/)")
+    p.add_argument("--measure", action="store_true", help="measure latency, replay and live figures; print them")
+    p.set_defaults(func=_serve)
+
+    e = sub.add_parser(
+        "export",
+        help="run the localizer over a log and write the run as a self-contained offline page",
+        description="Record the scene over time (map, scans, vectors, matches, ellipses, trajectories) "
+        "into NAME.html (plays offline) and NAME.viser (viser's playback client).",
+    )
+    g = e.add_mutually_exclusive_group(required=True)
+    g.add_argument("--log", dest="log_path", help="log to replay (CARMEN, ROS bag, LMS200 capture)")
+    g.add_argument("--trial", choices=("corridor", "clean", "cluttered"), help="a simulated trial instead of a log")
+    e.add_argument("--map", dest="map_path", help="map file (DXF or JSON); a trial brings its own")
+    e.add_argument("--layers", help="DXF layers to use, comma-separated (default: all)")
+    e.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML)")
+    e.add_argument("--out", required=True, help="output page, e.g. static/run.html (NAME.viser is written beside it)")
+    e.add_argument("--init-pose", type=_pose, help="initial pose 'x,y,theta' (default: first odometry pose)")
+    e.add_argument("--every", type=int, default=1, help="record every n-th scan (default 1)")
+    e.add_argument("--max-scans", type=int, help="use at most this many scans")
+    e.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    e.set_defaults(func=_export)
+
+
+def _check_host(host: str) -> None:
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    if not loopback:
+        log.warning(
+            "binding %s: the dashboard has no authentication; anyone who can reach this interface can control it",
+            host,
+        )
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from app.server import Dashboard, DashboardConfig
+
+    if not 0 < args.port < 65536:
+        raise ServeError(f"--port must be 1-65535, got {args.port}")
+    _check_host(args.host)
+    layers = tuple(s.strip() for s in args.layers.split(",")) if args.layers else None
+    cfg = DashboardConfig(
+        host=args.host,
+        port=args.port,
+        map_path=args.map_path,
+        map_layers=layers,
+        log_path=args.log_path,
+        trial=args.trial,
+        max_scans=args.max_scans,
+        params_path=args.params_path,
+        lms200_port=args.lms200_port,
+        baud=args.baud,
+        speed=args.speed,
+        paused=args.paused,
+        record_dir=args.record_dir,
+    )
+    if args.measure:
+        from app.measure import measure
+
+        return measure(cfg)
+    try:
+        dash = Dashboard(cfg)
+    except OSError as err:
+        raise ServeError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
+    dash.start()
+    print(f"vecloc dashboard on http://{args.host}:{dash.server.get_port()}  (Ctrl-C to stop)", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        done.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dash.stop()
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from app.export import export_from_args
+
+    return export_from_args(args)

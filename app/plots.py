@@ -1,0 +1,112 @@
+"""The dashboard's plots (viser's uPlot): step timings, +-3 sigma per axis, matches, error to truth.
+
+:func:`plot_series` turns :meth:`app.state.AppState.plot_data` into the arrays each plot shows,
+decimated to at most ``max_points`` (every k-th scan, keeping the peaks of the timings), so a
+plot update stays small however long the run is. :class:`Plots` owns the GUI handles.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import viser
+from viser import uplot
+
+__all__ = ["Plots", "decimate", "plot_series"]
+
+MAX_POINTS = 1500
+
+
+def decimate(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Indices of at most ``max_points`` evenly spaced rows of ``n`` (always the last one)."""
+    if n <= max_points:
+        return np.arange(n)
+    idx = np.linspace(0, n - 1, max_points).round().astype(np.int64)
+    return np.unique(idx)
+
+
+def _peaks(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The largest value between consecutive kept rows (so no slow scan disappears from a timing plot)."""
+    if len(idx) == len(values) or len(idx) < 2:
+        return values[idx]
+    bounds = np.append(idx, len(values))
+    return np.array([np.nanmax(values[a : max(b, a + 1)]) for a, b in itertools.pairwise(bounds)])
+
+
+def plot_series(data: dict, max_points: int = MAX_POINTS) -> dict[str, tuple[np.ndarray, ...]]:
+    """Arrays per plot: ``timings`` (t, extract, match, estimate, total [ms]), ``sigma_x/y/theta``
+    (t, error or NaN, +3 sigma, -3 sigma), ``matches`` (t, vectors, matches), ``error`` (t, |e_xy| [m],
+    |e_theta| [deg]) or absent without ground truth."""
+    t = np.asarray(data["t_s"], np.float64)
+    idx = decimate(len(t), max_points)
+    tt = t[idx]
+    out: dict[str, tuple[np.ndarray, ...]] = {}
+    tim = data["timings_ms"]
+    out["timings"] = (tt, *(_peaks(tim[:, i], idx) for i in range(4)))
+    s3 = data["sigma3"][idx]
+    err = data["error"]
+    for i, axis in enumerate(("x", "y", "theta")):
+        scale = np.degrees if axis == "theta" else (lambda v: v)
+        e = scale(err[idx, i]) if err is not None else np.full(len(idx), np.nan)
+        out[f"sigma_{axis}"] = (tt, e, scale(s3[:, i]), -scale(s3[:, i]))
+    out["matches"] = (tt, data["n_vectors"][idx], data["n_matches"][idx])
+    if err is not None:
+        out["error"] = (tt, _peaks(np.hypot(err[:, 0], err[:, 1]), idx), _peaks(np.degrees(np.abs(err[:, 2])), idx))
+    return out
+
+
+def _s(label: str, color: str, width: float = 1.5, dash: list[float] | None = None) -> uplot.Series:
+    s = uplot.Series(label=label, stroke=color, width=width)
+    if dash:
+        s["dash"] = dash
+    return s
+
+
+_X = uplot.Series(label="t [s]")
+_SPECS: dict[str, tuple[str, tuple[uplot.Series, ...]]] = {
+    "timings": (
+        "Time per step [ms]",
+        (_X, _s("extract", "#e6550d"), _s("match", "#3182bd"), _s("estimate", "#31a354"), _s("total", "#333", 1.0)),
+    ),
+    "sigma_x": ("x: error and +-3 sigma [m]", (_X, _s("error", "#d62728"), _s("+3s", "#1f77b4"), _s("-3s", "#1f77b4"))),
+    "sigma_y": ("y: error and +-3 sigma [m]", (_X, _s("error", "#d62728"), _s("+3s", "#1f77b4"), _s("-3s", "#1f77b4"))),
+    "sigma_theta": (
+        "theta: error and +-3 sigma [deg]",
+        (_X, _s("error", "#d62728"), _s("+3s", "#1f77b4"), _s("-3s", "#1f77b4")),
+    ),
+    "matches": ("Vectors and matches per scan", (_X, _s("vectors", "#ff7f0e"), _s("matches", "#2ca02c"))),
+    "error": ("Error to ground truth", (_X, _s("|e_xy| [m]", "#d62728"), _s("|e_theta| [deg]", "#9467bd"))),
+}
+
+
+class Plots:
+    """uPlot figures in a GUI folder, updated from :func:`plot_series`."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self.handles: dict[str, viser.GuiUplotHandle] = {}
+        empty = np.zeros(1)
+        for key, (title, series) in _SPECS.items():
+            data = tuple(empty for _ in series)
+            self.handles[key] = server.gui.add_uplot(
+                data,
+                series,
+                title=title,
+                aspect=1.6,
+                legend=uplot.Legend(show=True),
+                scales={"x": uplot.Scale(time=False)},
+            )
+        self.updates = 0
+
+    def update(self, data: dict) -> None:
+        series = plot_series(data)
+        if len(data["t_s"]) == 0:
+            return
+        for key, h in self.handles.items():
+            if key in series:
+                h.visible = True
+                h.data = tuple(np.asarray(a, np.float64) for a in series[key])
+            else:
+                h.visible = False
+        self.updates += 1

@@ -1,0 +1,317 @@
+"""Drawing the top-down scene: map, scan, vectors, matches, candidate region, poses, ellipses, paths.
+
+All geometry is sent as float32 in metres on the z = 0 plane (small z offsets keep layers in a
+fixed order when seen from above). Every layer is one or more scene nodes under its own prefix
+(the map under ``/map``), and can be hidden from the GUI. Callers batch a redraw in
+``server.atomic()``; the functions here only build arrays and set nodes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from app.state import Frame
+from vecloc.geometry import ellipse_xy
+from vecloc.localizer import Status, StepResult
+from vecloc.vmap import VectorMap
+
+__all__ = ["LAYERS", "SceneView", "arrowheads_xy", "match_lines_xy"]
+
+#: layer key -> (label, visible by default)
+LAYERS: dict[str, tuple[str, bool]] = {
+    "map": ("Map (with direction arrows)", True),
+    "points": ("Scan points", True),
+    "vectors": ("Scan vectors", True),
+    "matches": ("Match lines", True),
+    "candidate": ("Candidate region", True),
+    "robot": ("Robot pose (estimate, prediction, truth)", True),
+    "ellipse": ("3-sigma pose ellipse", True),
+    "endpoint_ellipses": ("End-point 3-sigma ellipses", False),
+    "estimated": ("Estimated trajectory", True),
+    "odometry": ("Odometry trajectory", True),
+    "truth": ("Ground-truth trajectory", True),
+}
+
+_Z = {
+    "map": 0.0,
+    "candidate": 0.005,
+    "odometry": 0.01,
+    "truth": 0.012,
+    "estimated": 0.015,
+    "matches": 0.02,
+    "points": 0.03,
+    "vectors": 0.04,
+    "endpoint_ellipses": 0.045,
+    "ellipse": 0.05,
+    "robot": 0.06,
+}
+_LAYER_COLORS = {
+    "WALLS": (70, 70, 70),
+    "GLASS": (0, 160, 220),
+    "DOORS": (160, 95, 40),
+    "FURNITURE": (130, 120, 0),
+}
+_PALETTE = [(110, 60, 160), (0, 130, 90), (200, 120, 0), (120, 120, 120)]
+COLORS = {
+    "points": (230, 40, 40),
+    "vector_matched": (20, 170, 60),
+    "vector_unmatched": (250, 150, 0),
+    "matches": (210, 0, 210),
+    "matched_map": (20, 170, 60),
+    "candidate": (90, 160, 255),
+    "robot": (20, 70, 230),
+    "predicted": (140, 140, 140),
+    "truth_pose": (0, 150, 0),
+    "ellipse": (20, 70, 230),
+    "endpoint_ellipses": (120, 90, 200),
+    "estimated": (20, 70, 230),
+    "odometry": (170, 170, 170),
+    "truth": (0, 170, 0),
+}
+_CHUNK = 512  # trajectory points per committed scene node
+
+
+def arrowheads_xy(start_xy: np.ndarray, end_xy: np.ndarray, size_m: float = 0.25) -> np.ndarray:
+    """(2M, 2, 2) segments of an arrowhead at each vector's midpoint, pointing from start to end."""
+    d = end_xy - start_xy
+    length = np.hypot(d[:, 0], d[:, 1])
+    u = d / np.maximum(length, 1e-12)[:, None]
+    n = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    h = np.minimum(size_m, 0.3 * length)[:, None]
+    tip = 0.5 * (start_xy + end_xy) + 0.5 * h * u
+    left = tip - h * u + 0.5 * h * n
+    right = tip - h * u - 0.5 * h * n
+    return np.concatenate([np.stack([left, tip], axis=1), np.stack([right, tip], axis=1)])
+
+
+def match_lines_xy(vectors_map, matches, vm: VectorMap) -> np.ndarray:
+    """(K, 2, 2) from each matched scan vector's midpoint (map frame) to the nearest point of its map vector."""
+    if len(matches) == 0:
+        return np.zeros((0, 2, 2))
+    mid = 0.5 * (vectors_map.start_xy[matches.scan_index] + vectors_map.end_xy[matches.scan_index])
+    a = vm.start_xy[matches.map_index]
+    b = vm.end_xy[matches.map_index]
+    ab = b - a
+    u = np.clip(np.einsum("ij,ij->i", mid - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    foot = a + u[:, None] * ab
+    return np.stack([mid, foot], axis=1)
+
+
+def _polyline_segments(xy: np.ndarray, closed: bool = False) -> np.ndarray:
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if closed and len(xy) > 1:
+        xy = np.vstack([xy, xy[:1]])
+    if len(xy) < 2:
+        return np.zeros((0, 2, 2))
+    return np.stack([xy[:-1], xy[1:]], axis=1)
+
+
+def _robot_outline(pose, size_m: float = 0.4) -> np.ndarray:
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    body = np.array(
+        [[size_m, 0.0], [-0.55 * size_m, 0.5 * size_m], [-0.3 * size_m, 0.0], [-0.55 * size_m, -0.5 * size_m]]
+    )
+    pts = body @ np.array([[c, s], [-s, c]]) + [x, y]
+    return _polyline_segments(pts, closed=True)
+
+
+def _to3(seg_xy: np.ndarray, z: float) -> np.ndarray:
+    seg = np.asarray(seg_xy, np.float32).reshape(-1, 2, 2)
+    out = np.empty((seg.shape[0], 2, 3), np.float32)
+    out[..., :2] = seg
+    out[..., 2] = z
+    return out
+
+
+@dataclass
+class _Traj:
+    drawn: int = 0  # points committed in chunk nodes
+    chunks: int = 0
+    key: tuple = ()
+
+
+class SceneView:
+    """The dashboard's scene on one viser server (every connected browser sees it)."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self.scene = server.scene
+        self.visible = {k: v for k, (_, v) in LAYERS.items()}
+        self._nodes: dict[str, list] = {k: [] for k in LAYERS}
+        self._traj = {k: _Traj() for k in ("estimated", "odometry", "truth")}
+        self.map_bbox = (-1.0, -1.0, 1.0, 1.0)
+        self.scene.set_up_direction("+z")
+
+    # -- helpers -----------------------------------------------------------------------------------
+    def _segments(self, layer: str, name: str, seg_xy, color, thickness_px: float = 2.0) -> None:
+        """Set node ``name`` of ``layer`` to these 2-D segments (hidden when there are none)."""
+        seg = _to3(seg_xy, _Z[layer])
+        if seg.shape[0] == 0:
+            seg = np.zeros((1, 2, 3), np.float32)
+            visible = False
+        else:
+            visible = self.visible[layer]
+        h = self.scene.add_line_segments(
+            name, seg, np.asarray(color, np.uint8), thickness=thickness_px, thickness_units="screen", visible=visible
+        )
+        self._remember(layer, h)
+
+    def _remember(self, layer: str, handle) -> None:
+        nodes = self._nodes[layer]
+        for i, old in enumerate(nodes):
+            if old.name == handle.name:
+                nodes[i] = handle
+                return
+        nodes.append(handle)
+
+    def set_visible(self, layer: str, visible: bool) -> None:
+        self.visible[layer] = bool(visible)
+        for h in self._nodes[layer]:
+            h.visible = bool(visible)
+
+    def clear_layer(self, layer: str) -> None:
+        for h in self._nodes[layer]:
+            h.remove()
+        self._nodes[layer] = []
+
+    # -- map ---------------------------------------------------------------------------------------
+    def draw_map(self, vm: VectorMap) -> None:
+        """The map vectors coloured by layer, an arrowhead on each (free space on its left)."""
+        self.clear_layer("map")
+        for lid, lname in enumerate(vm.layer_names):
+            keep = vm.layer_ids == lid
+            if not keep.any():
+                continue
+            color = _LAYER_COLORS.get(lname.upper(), _PALETTE[lid % len(_PALETTE)])
+            s, e = vm.start_xy[keep], vm.end_xy[keep]
+            self._segments("map", f"/map/{_safe(lname)}/vectors", np.stack([s, e], axis=1), color, 2.5)
+            self._segments("map", f"/map/{_safe(lname)}/arrows", arrowheads_xy(s, e), color, 1.5)
+        if len(vm):
+            x0, y0, x1, y1 = vm.bbox_m
+            self.map_bbox = (float(x0), float(y0), float(x1), float(y1))
+
+    def fit_camera(self, client: viser.ClientHandle | None = None) -> None:
+        """Look straight down on the whole map (one client, or the default for new ones)."""
+        x0, y0, x1, y1 = self.map_bbox
+        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        span = max(x1 - x0, y1 - y0, 2.0)
+        h = 0.62 * span / math.tan(math.radians(75.0) / 2)
+        cams = [client.camera] if client is not None else [self.server.initial_camera]
+        for cam in cams:
+            if client is not None:
+                cam.up_direction = (0.0, 0.0, 1.0)
+            else:
+                cam.up = (0.0, 0.0, 1.0)
+            cam.position = (cx, cy - 1e-3 * h, h)  # position first: setting it moves look_at along
+            cam.look_at = (cx, cy, 0.0)
+
+    def follow(self, client: viser.ClientHandle, pose) -> None:
+        """Keep the camera's height and offset, centred over the robot."""
+        cam = client.camera
+        off = np.asarray(cam.position) - np.asarray(cam.look_at)
+        target = np.array([float(pose[0]), float(pose[1]), 0.0])
+        cam.position = target + off
+        cam.look_at = target
+
+    # -- the scan on screen ------------------------------------------------------------------------
+    def draw_frame(self, frame: Frame, vm: VectorMap) -> None:
+        res: StepResult = frame.result
+        pose = res.pose
+        vec = res.vectors.transformed(pose)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        pts = res.points_xy @ np.array([[c, s], [-s, c]]) + pose[:2]
+        p3 = np.zeros((max(len(pts), 1), 3), np.float32)
+        p3[: len(pts), :2] = pts
+        p3[:, 2] = _Z["points"]
+        h = self.scene.add_point_cloud(
+            "/scan/points",
+            p3,
+            np.asarray(COLORS["points"], np.uint8),
+            point_size=0.05,
+            point_shape="circle",
+            precision="float32",
+            visible=self.visible["points"] and len(pts) > 0,
+        )
+        self._remember("points", h)
+        matched = np.zeros(len(vec), bool)
+        matched[res.matches.scan_index] = True
+        seg = np.stack([vec.start_xy, vec.end_xy], axis=1)
+        self._segments("vectors", "/scan/vectors/matched", seg[matched], COLORS["vector_matched"], 4.0)
+        self._segments("vectors", "/scan/vectors/unmatched", seg[~matched], COLORS["vector_unmatched"], 4.0)
+        self._segments("matches", "/scan/matches/lines", match_lines_xy(vec, res.matches, vm), COLORS["matches"], 1.5)
+        mi = np.unique(res.matches.map_index)
+        self._segments(
+            "matches",
+            "/scan/matches/map",
+            np.stack([vm.start_xy[mi], vm.end_xy[mi]], axis=1),
+            COLORS["matched_map"],
+            5.0,
+        )
+        x0, y0, x1, y1 = (float(v) for v in res.candidate_box)
+        box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        self._segments("candidate", "/scan/candidate", _polyline_segments(box, closed=True), COLORS["candidate"], 1.5)
+        self._segments("robot", "/robot/estimate", _robot_outline(pose), COLORS["robot"], 3.0)
+        self._segments("robot", "/robot/predicted", _robot_outline(res.predicted_pose), COLORS["predicted"], 1.5)
+        truth = _robot_outline(frame.truth_xyt) if frame.truth_xyt is not None else np.zeros((0, 2, 2))
+        self._segments("robot", "/robot/truth", truth, COLORS["truth_pose"], 1.5)
+        self._segments("ellipse", "/pose/ellipse", self._pose_ellipse(res), COLORS["ellipse"], 2.0)
+        if self.visible["endpoint_ellipses"] or self._nodes["endpoint_ellipses"]:
+            self._segments(
+                "endpoint_ellipses",
+                "/scan/endpoint_ellipses",
+                self._endpoint_ellipses(vec) if self.visible["endpoint_ellipses"] else np.zeros((0, 2, 2)),
+                COLORS["endpoint_ellipses"],
+                1.0,
+            )
+
+    @staticmethod
+    def _pose_ellipse(res: StepResult) -> np.ndarray:
+        """The 3-sigma position ellipse and the 3-sigma heading wedge of the pose."""
+        cov = np.asarray(res.cov)
+        if res.status == Status.TOO_FEW_MATCHES and not np.isfinite(cov).all():
+            return np.zeros((0, 2, 2))
+        ell = _polyline_segments(ellipse_xy(res.pose[:2], cov[:2, :2], 3.0, 48), closed=False)
+        x, y, th = (float(v) for v in res.pose)
+        dth = 3.0 * math.sqrt(max(cov[2, 2], 0.0))
+        r = 0.8
+        wedge = [
+            [[x, y], [x + r * math.cos(th + a), y + r * math.sin(th + a)]]
+            for a in (-min(dth, math.pi), min(dth, math.pi))
+        ]
+        return np.concatenate([ell, np.asarray(wedge)])
+
+    @staticmethod
+    def _endpoint_ellipses(vec) -> np.ndarray:
+        parts = []
+        for xy, cov in ((vec.start_xy, vec.start_cov), (vec.end_xy, vec.end_cov)):
+            for p, c in zip(xy, cov):
+                parts.append(_polyline_segments(ellipse_xy(p, c, 3.0, 20)))
+        return np.concatenate(parts) if parts else np.zeros((0, 2, 2))
+
+    # -- trajectories ------------------------------------------------------------------------------
+    def draw_trajectory(self, layer: str, xy: np.ndarray, key: tuple = ()) -> None:
+        """A polyline that grows: committed chunks of ``_CHUNK`` points stay, only the head is re-sent.
+
+        A different ``key`` (another run) or a shorter polyline redraws it from scratch.
+        """
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        st = self._traj[layer]
+        if key != st.key or len(xy) < st.drawn:
+            self.clear_layer(layer)
+            self._traj[layer] = st = _Traj(key=key)
+        color = COLORS[layer]
+        width = 2.5 if layer == "estimated" else 1.5
+        while len(xy) - st.drawn > _CHUNK:
+            a, b = st.drawn, st.drawn + _CHUNK
+            self._segments(layer, f"/traj/{layer}/c{st.chunks}", _polyline_segments(xy[a : b + 1]), color, width)
+            st.drawn, st.chunks = b, st.chunks + 1
+        self._segments(layer, f"/traj/{layer}/head", _polyline_segments(xy[st.drawn :]), color, width)
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name) or "layer"

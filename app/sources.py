@@ -1,0 +1,335 @@
+"""Where the dashboard's scans come from: replays (logs, simulated trials) and live sensors.
+
+A :class:`Replay` is a finished list of scans with their times, and ground truth when the run has
+it (simulated trials). A :class:`LiveSource` runs a reader thread over any iterator of scans (the
+LMS200 driver, or a fake in tests) and hands the consumer only the newest one: a
+:class:`LatestSlot` holds one scan, and a scan that arrives before the previous one was taken
+replaces it (counted as dropped). A slow consumer therefore never builds a backlog.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vecloc.errors import DeviceError, LogError, MapError, VeclocError
+from vecloc.geometry import compose, relative
+from vecloc.scan import Scan
+from vecloc.vmap import VectorMap, load_map
+
+__all__ = [
+    "BUILTIN_TRIALS",
+    "CORRIDOR_PATH_XY",
+    "LatestSlot",
+    "LiveSource",
+    "Replay",
+    "SourceError",
+    "builtin_trial",
+    "lms200_scans",
+    "load_replay",
+    "odometry_in_map",
+]
+
+log = logging.getLogger(__name__)
+
+#: the repository's built-in maps
+MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+
+#: centre line of ``maps/corridor.dxf`` [m] (east 60 m, north 30 m, west 45 m; see tools/make_maps.py)
+CORRIDOR_PATH_XY = ((0.0, 0.0), (60.0, 0.0), (60.0, 30.0), (15.0, 30.0))
+
+#: simulated trials offered by the dashboard: name -> (world, map file used for localization)
+BUILTIN_TRIALS = ("corridor", "clean", "cluttered")
+
+
+class SourceError(VeclocError):
+    """A source cannot be opened (no such trial, a device that does not answer, ...)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Replay:
+    """A finished run: ``scans`` in time order, ``truth_xyt`` (N, 3) map-frame ground truth or None.
+
+    ``init_pose`` is where the localizer starts (map frame); ``map`` is the map that goes with the
+    run when it brings one (simulated trials), else None.
+    """
+
+    name: str
+    scans: list[Scan]
+    truth_xyt: np.ndarray | None = None
+    init_pose: tuple[float, float, float] | None = None
+    map: VectorMap | None = None
+    summary: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.scans:
+            raise SourceError(f"{self.name}: no scans")
+        if self.truth_xyt is not None and np.asarray(self.truth_xyt).shape != (len(self.scans), 3):
+            raise SourceError(
+                f"{self.name}: ground truth has {np.shape(self.truth_xyt)} rows, expected ({len(self)}, 3)"
+            )
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    @property
+    def times_s(self) -> np.ndarray:
+        return np.array([s.t for s in self.scans], np.float64)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.scans[-1].t - self.scans[0].t)
+
+    @property
+    def start_pose(self) -> tuple[float, float, float]:
+        """The localizer's initial pose: ``init_pose``, else the first scan's odometry, else the origin."""
+        if self.init_pose is not None:
+            return tuple(float(v) for v in self.init_pose)
+        odom = self.scans[0].odom_pose
+        return tuple(float(v) for v in odom) if odom is not None else (0.0, 0.0, 0.0)
+
+
+def odometry_in_map(scans: list[Scan], start_pose) -> np.ndarray:
+    """(N, 3) odometry poses moved into the map frame so the first one sits at ``start_pose``.
+
+    Scans without odometry repeat the previous pose (the start pose before the first reading).
+    """
+    out = np.empty((len(scans), 3))
+    ref = None
+    last = tuple(float(v) for v in start_pose)
+    for k, s in enumerate(scans):
+        if s.odom_pose is not None:
+            if ref is None:
+                ref = s.odom_pose
+            last = compose(start_pose, relative(ref, s.odom_pose))
+        out[k] = last
+    return out
+
+
+def load_replay(path: str | Path, *, init_pose=None) -> Replay:
+    """A replay of any log vecloc reads (CARMEN, ROS bag, LMS200 capture, a dashboard recording)."""
+    from vecloc.logs import read_scans
+
+    scans, stats = read_scans(path)
+    return Replay(Path(path).name, scans, None, init_pose, None, stats.summary())
+
+
+def _corridor_world(speed_mps: float):
+    """The corridor of ``maps/corridor.dxf`` as a simulated world, with a few people along it.
+
+    The laser sees walls and doors but passes through glass; the localizer gets the whole map.
+    """
+    from vecloc.sim.worlds import World, circle_xy
+
+    vm = load_map(MAPS_DIR / "corridor.dxf")
+    opaque = [i for i, n in enumerate(vm.layer_names) if n.upper() != "GLASS"]
+    seen = vm.subset(np.isin(vm.layer_ids, opaque))
+    rng = np.random.default_rng(7)
+    path = np.asarray(CORRIDOR_PATH_XY)
+    people = []
+    for a, b in itertools.pairwise(path):
+        d = b - a
+        n = np.array([-d[1], d[0]]) / np.hypot(*d)
+        for u in rng.uniform(0.1, 0.9, size=3):
+            c = a + u * d + n * rng.choice([-0.7, 0.7])
+            ring = circle_xy(float(c[0]), float(c[1]), 0.2, 10)
+            people += [[*ring[i], *ring[(i + 1) % len(ring)]] for i in range(len(ring))]
+    world = World(seen, np.asarray(people, float).reshape(-1, 4), path, "corridor")
+    return world, vm
+
+
+def builtin_trial(name: str = "corridor", *, speed_mps: float = 0.3, max_scans: int | None = None, seed: int = 0):
+    """A simulated trial: ``corridor`` (``maps/corridor.dxf``), ``clean`` or ``cluttered`` (paper Figs. 12-13).
+
+    Falls back to the clean world when the corridor map is not in the tree.
+    """
+    from vecloc.sim.simulate import SimConfig, simulate_run
+    from vecloc.sim.worlds import clean_world, cluttered_world
+
+    if name not in BUILTIN_TRIALS:
+        raise SourceError(f"no built-in trial {name!r} (choose from {', '.join(BUILTIN_TRIALS)})")
+    if name == "corridor":
+        try:
+            world, vm = _corridor_world(speed_mps)
+        except MapError as err:
+            log.warning("corridor map unavailable (%s); using the clean world", err)
+            name = "clean"
+    if name != "corridor":
+        world = clean_world() if name == "clean" else cluttered_world()
+        vm = world.map
+    run = simulate_run(world, SimConfig(speed_mps=speed_mps, seed=seed), max_scans=max_scans)
+    truth = np.asarray(run.truth_xyt, np.float64)
+    summary = f"simulated {name} world, {len(run.scans)} scans, obstacle ratio {100 * run.obstacle_ratio:.1f} %"
+    return Replay(f"sim:{name}", run.scans, truth, tuple(truth[0]), vm, summary)
+
+
+# -- live ------------------------------------------------------------------------------------------
+class LatestSlot:
+    """A one-place mailbox: :meth:`put` replaces an untaken item (a dropped frame), :meth:`take` waits."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item = None
+        self._has = False
+        self.put_count = 0
+        self.taken = 0
+        self.dropped = 0
+
+    def put(self, item) -> None:
+        with self._cond:
+            if self._has:
+                self.dropped += 1
+            self._item, self._has = item, True
+            self.put_count += 1
+            self._cond.notify()
+
+    def take(self, timeout_s: float | None = 0.0):
+        """The newest item, or None if none arrives within ``timeout_s`` (0: do not wait)."""
+        with self._cond:
+            if not self._has and timeout_s:
+                self._cond.wait(timeout_s)
+            if not self._has:
+                return None
+            item, self._item, self._has = self._item, None, False
+            self.taken += 1
+            return item
+
+    @property
+    def backlog(self) -> int:
+        return int(self._has)
+
+
+class LiveSource:
+    """Reads scans from ``open_scans()`` in a thread; the consumer takes the newest (:attr:`slot`).
+
+    ``open_scans`` returns an iterator of scans (and may raise :class:`VeclocError`); ``close``
+    is called when the source stops. Each received scan is written to the recording when one is
+    on (:meth:`start_recording`), whether or not the consumer keeps up. Errors of the reader end
+    the thread and are kept in :attr:`error` for the dashboard to show.
+    """
+
+    def __init__(self, name: str, open_scans: Callable[[], Iterator[Scan]], close: Callable[[], None] | None = None):
+        self.name = name
+        self._open = open_scans
+        self._close = close
+        self.slot = LatestSlot()
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rec_lock = threading.Lock()
+        self._writer = None
+        self.recorded = 0
+        self.received = 0
+        self.rate_hz = 0.0
+        self._last_t: float | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> LiveSource:
+        self._thread = threading.Thread(target=self._run, name=f"live:{self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            for scan in self._open():
+                if self._stop.is_set():
+                    break
+                now = time.monotonic()
+                if self._last_t is not None and now > self._last_t:
+                    self.rate_hz = (
+                        0.9 * self.rate_hz + 0.1 / (now - self._last_t) if self.rate_hz else 1 / (now - self._last_t)
+                    )
+                self._last_t = now
+                self.received += 1
+                with self._rec_lock:
+                    if self._writer is not None:
+                        self._writer.write(scan)
+                        self.recorded += 1
+                self.slot.put(scan)
+        except (VeclocError, OSError) as err:
+            self.error = err
+        except Exception as err:  # a reader bug must not kill the dashboard either
+            log.exception("live source %s failed", self.name)
+            self.error = err
+        finally:
+            if self._close is not None:
+                with contextlib.suppress(Exception):
+                    self._close()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        self.stop_recording()
+        if self._close is not None:
+            with contextlib.suppress(Exception):
+                self._close()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def start_recording(self, path: str | Path, *, overwrite: bool = False) -> Path:
+        """Write every received scan to a CARMEN log at ``path`` from now on."""
+        from vecloc.io.carmen import CarmenWriter
+
+        with self._rec_lock:
+            if self._writer is not None:
+                self._writer.close()
+            self._writer = CarmenWriter(path, overwrite=overwrite)
+            self.recorded = 0
+            return self._writer.path
+
+    def stop_recording(self) -> Path | None:
+        with self._rec_lock:
+            w, self._writer = self._writer, None
+        if w is None:
+            return None
+        w.close()
+        return w.path
+
+    @property
+    def recording(self) -> bool:
+        return self._writer is not None
+
+
+def lms200_scans(port: str, baud: int) -> LiveSource:
+    """A live source on an LMS200 (or ``vecloc emulate-lms200``'s pty) through the project's driver."""
+    try:
+        from vecloc.lms200.driver import LMS200, DriverParams
+    except ImportError as err:  # the driver module is not in this installation
+        raise SourceError(f"the LMS200 driver is not available: {err}") from err
+    if not port:
+        raise SourceError("give the serial port of the LMS200 (e.g. /dev/ttyUSB0, or the pty of vecloc emulate-lms200)")
+    try:
+        lms = LMS200(port, DriverParams(baud=int(baud), give_up_s=5.0))
+    except DeviceError as err:
+        raise SourceError(str(err)) from err
+
+    def scans() -> Iterator[Scan]:
+        yield from lms.scans()
+
+    return LiveSource(f"LMS200 {port} @ {baud} Bd", scans, lms.close)
+
+
+def wall_period_s(scans: list[Scan]) -> float:
+    """Median time between scans [s] (the LMS200's 26.64 ms when unknown)."""
+    if len(scans) < 2:
+        return 0.02664
+    dt = np.diff([s.t for s in scans])
+    dt = dt[np.isfinite(dt) & (dt > 0)]
+    return float(np.median(dt)) if dt.size else 0.02664
+
+
+def check_file(path: str | Path, what: str) -> Path:
+    p = Path(path).expanduser()
+    if not p.exists():
+        raise LogError(f"{what} {p} does not exist")
+    return p

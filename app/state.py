@@ -1,0 +1,606 @@
+"""The dashboard's state, without a browser: map, parameters, source, playback clock and results.
+
+One :class:`AppState` holds what every browser sees. GUI callbacks only call its methods; one
+loop calls :meth:`AppState.tick` and redraws what changed. Everything here is testable with a fake
+clock and no viser.
+
+Replays keep a :class:`Track`: per-scan arrays of the pose, covariance, prediction, counts,
+status and timings of the whole run. The scan on screen is re-processed from its stored
+prediction (:func:`vecloc.localizer.process_scan`), so a parameter change redraws it at once and
+scrubbing anywhere costs one scan. A background re-run (:meth:`AppState.start_rerun`) runs the
+whole replay with the current parameters through :class:`vecloc.localizer.Localizer` and swaps
+its track in when done; it is started on every change when ``auto_rerun`` is on and restarted
+(not queued) when parameters change again while it runs.
+
+Live sources feed scans through a one-place slot (:class:`app.sources.LatestSlot`): the loop
+takes the newest scan, steps the localizer and draws; frames that arrive meanwhile are dropped,
+never queued.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.sources import LiveSource, Replay, odometry_in_map
+from vecloc.errors import VeclocError
+from vecloc.geometry import relative, wrap_angle
+from vecloc.localizer import Localizer, Status, StepResult, predict, process_scan
+from vecloc.params import LocalizerParams, load_params, save_params
+from vecloc.scan import Scan
+from vecloc.vmap import VectorMap
+
+__all__ = ["SPEEDS", "STATUS_NAMES", "AppState", "Frame", "Track"]
+
+log = logging.getLogger(__name__)
+
+#: replay speed factors offered by the GUI
+SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+STATUS_NAMES = tuple(s.value for s in Status)
+_STATUS_CODE = {s: i for i, s in enumerate(Status)}
+TIMING_KEYS = ("extract", "match", "estimate", "total")
+
+
+class Track:
+    """Per-scan results of one run. ``version[k]`` is the parameter version scan k was computed
+    with (-1: never); rows of other versions are stale but still plotted until a re-run."""
+
+    def __init__(self, capacity: int = 0) -> None:
+        self.n = 0
+        self._alloc(max(int(capacity), 16))
+        self.n = int(capacity)
+
+    def _alloc(self, cap: int) -> None:
+        old = self.__dict__.copy()
+        self.t = np.full(cap, np.nan)
+        self.pose = np.full((cap, 3), np.nan)
+        self.cov = np.full((cap, 3, 3), np.nan)
+        self.pred_pose = np.full((cap, 3), np.nan)
+        self.pred_cov = np.full((cap, 3, 3), np.nan)
+        self.n_vectors = np.zeros(cap, np.int32)
+        self.n_matches = np.zeros(cap, np.int32)
+        self.status = np.full(cap, -1, np.int8)
+        self.timings_s = np.full((cap, len(TIMING_KEYS)), np.nan)
+        self.version = np.full(cap, -1, np.int64)
+        if "t" in old:
+            m = old["t"].shape[0]
+            for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status"):
+                getattr(self, name)[:m] = old[name]
+            self.timings_s[:m] = old["timings_s"]
+            self.version[:m] = old["version"]
+
+    @property
+    def capacity(self) -> int:
+        return int(self.t.shape[0])
+
+    def store(self, k: int, res: StepResult, version: int) -> None:
+        if k >= self.capacity:
+            self._alloc(max(2 * self.capacity, k + 1))
+        self.n = max(self.n, k + 1)
+        self.t[k] = res.t
+        self.pose[k] = res.pose
+        self.cov[k] = res.cov
+        self.pred_pose[k] = res.predicted_pose
+        self.pred_cov[k] = res.predicted_cov
+        self.n_vectors[k] = res.n_scan_vectors
+        self.n_matches[k] = res.n_matches
+        self.status[k] = _STATUS_CODE[res.status]
+        self.timings_s[k] = [res.timings_s.get(key, np.nan) for key in TIMING_KEYS]
+        self.version[k] = version
+
+    def computed(self) -> np.ndarray:
+        """Mask (n,) of rows computed at least once."""
+        return self.version[: self.n] >= 0
+
+    def n_computed(self) -> int:
+        return int(self.computed().sum())
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """What the scene shows: scan ``index`` of ``n_scans`` and its result."""
+
+    index: int
+    n_scans: int
+    scan: Scan
+    result: StepResult
+    truth_xyt: np.ndarray | None
+    serial: int
+
+
+class AppState:
+    """Map, parameters, source, playback and results; thread-safe (one lock)."""
+
+    def __init__(
+        self,
+        vector_map: VectorMap,
+        params: LocalizerParams | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        auto_rerun: bool = True,
+        loop: bool = True,
+        tick_budget_s: float = 0.02,
+    ) -> None:
+        self._lock = threading.RLock()
+        self.clock = clock
+        self.map = vector_map
+        self.params = params or LocalizerParams()
+        self.version = 0
+        self.auto_rerun = auto_rerun
+        self.loop = loop
+        self.tick_budget_s = tick_budget_s
+        self.replay: Replay | None = None
+        self.live: LiveSource | None = None
+        self.track = Track()
+        self.index = 0
+        self.frame: Frame | None = None
+        self.serial = 0  # bumps whenever the frame changes
+        self.track_serial = 0  # bumps whenever the track changes (plots)
+        self.playing = False
+        self.speed = 1.0
+        self._t_log = 0.0
+        self._last_tick: float | None = None
+        self._factor_window: collections.deque[tuple[float, float]] = collections.deque()
+        self.replay_factor = 0.0
+        self._times = np.zeros(0)
+        self._odom_map = np.zeros((0, 3))
+        self._prev_odom = np.zeros(0, np.int64)
+        # background re-run
+        self._bg_thread: threading.Thread | None = None
+        self._bg_cancel = threading.Event()
+        self._bg_track: Track | None = None
+        self.rerun_progress = 1.0
+        self.rerun_seconds = 0.0
+        # live
+        self._localizer: Localizer | None = None
+        self._live_scans: list[Scan] = []
+        self.live_processed = 0
+        self.live_latency_s = 0.0
+        self.errors: collections.deque[str] = collections.deque(maxlen=20)
+
+    # -- sources -----------------------------------------------------------------------------------
+    @property
+    def source_name(self) -> str:
+        if self.live is not None:
+            return self.live.name
+        return self.replay.name if self.replay is not None else "none"
+
+    @property
+    def n_scans(self) -> int:
+        if self.live is not None:
+            return self.track.n
+        return len(self.replay) if self.replay is not None else 0
+
+    @property
+    def has_truth(self) -> bool:
+        return self.live is None and self.replay is not None and self.replay.truth_xyt is not None
+
+    def open_replay(self, replay: Replay, *, use_map: bool = True, play: bool = True) -> Frame:
+        """Switch to a replay (stopping a live source); its own map replaces the current one if it has one."""
+        with self._lock:
+            self.close_live()
+            self.cancel_rerun()
+            self.replay = replay
+            if use_map and replay.map is not None:
+                self.map = replay.map
+            self._times = replay.times_s
+            self._odom_map = odometry_in_map(replay.scans, replay.start_pose)
+            prev = np.full(len(replay), -1, np.int64)
+            last = -1
+            for k, s in enumerate(replay.scans):
+                prev[k] = last
+                if s.odom_pose is not None:
+                    last = k
+            self._prev_odom = prev
+            self.version += 1
+            self.track = Track(len(replay))
+            self.index = 0
+            self._t_log = float(self._times[0])
+            self._last_tick = None
+            self._factor_window.clear()
+            self.playing = play
+            frame = self._compute_to(0)
+            self.track_serial += 1
+            if self.auto_rerun:
+                self.start_rerun()
+            return frame
+
+    def open_live(self, source: LiveSource, init_pose=(0.0, 0.0, 0.0)) -> None:
+        """Switch to a live source (already started or not); the localizer starts at ``init_pose``."""
+        with self._lock:
+            self.cancel_rerun()
+            self.close_live()
+            self.replay = None
+            self.live = source
+            self._localizer = Localizer(self.map, self.params, init_pose=init_pose)
+            self._live_scans = []
+            self.track = Track()
+            self.track.n = 0
+            self._odom_map = np.zeros((0, 3))
+            self.live_processed = 0
+            self.index = 0
+            self.frame = None
+            self.playing = True
+            self.track_serial += 1
+            if not source.running:
+                source.start()
+
+    def close_live(self) -> None:
+        with self._lock:
+            if self.live is not None:
+                self.live.stop()
+                self.live = None
+                self._localizer = None
+
+    # -- map and parameters ------------------------------------------------------------------------
+    def set_map(self, vm: VectorMap) -> Frame | None:
+        """Use another map from now on and re-process the scan on screen."""
+        with self._lock:
+            self.map = vm
+            if self._localizer is not None:
+                self._localizer.set_map(vm)
+            return self._changed()
+
+    def set_params(self, params: LocalizerParams) -> Frame | None:
+        """New parameters: the scan on screen is re-processed at once; a re-run follows if ``auto_rerun``."""
+        with self._lock:
+            self.params = params
+            if self._localizer is not None:
+                self._localizer.set_params(params)
+            return self._changed()
+
+    def set_param(self, stage: str, name: str, value) -> Frame | None:
+        """One field changed (validated: an out-of-range value raises ParameterError, nothing changes)."""
+        with self._lock:
+            return self.set_params(self.params.replace(stage, **{name: value}))
+
+    def reset_params(self) -> Frame | None:
+        return self.set_params(LocalizerParams())
+
+    def load_params_file(self, path: str | Path) -> Frame | None:
+        return self.set_params(load_params(path))
+
+    def save_params_file(self, path: str | Path, *, overwrite: bool = False) -> Path:
+        save_params(self.params, path, overwrite=overwrite)
+        return Path(path)
+
+    def _changed(self) -> Frame | None:
+        self.version += 1
+        frame = self._reprocess_current()
+        if self.auto_rerun and self.replay is not None and self.live is None:
+            self.start_rerun()
+        return frame
+
+    def _reprocess_current(self) -> Frame | None:
+        if self.live is not None:
+            if self.frame is None:
+                return None
+            old = self.frame.result
+            res = process_scan(self.frame.scan, self.map, self.params, old.predicted_pose, old.predicted_cov)
+            return self._set_frame(self.frame.index, self.frame.scan, res)
+        if self.replay is None:
+            return None
+        return self._compute_to(self.index)
+
+    # -- replay computation ------------------------------------------------------------------------
+    def _prediction(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction for scan k from the track's row k-1 (as Localizer.step makes it)."""
+        assert self.replay is not None
+        if k == 0:
+            mp = self.params.motion
+            cov = np.diag([mp.initial_sigma_xy_m**2, mp.initial_sigma_xy_m**2, mp.initial_sigma_theta_rad**2])
+            return np.asarray(self.replay.start_pose, np.float64), cov
+        tr = self.track
+        pose, cov = tr.pose[k - 1].copy(), tr.cov[k - 1].copy()
+        j = int(self._prev_odom[k])
+        odom_k = self.replay.scans[k].odom_pose
+        if j < 0 or odom_k is None:
+            return pose, cov
+        return predict(pose, cov, relative(self.replay.scans[j].odom_pose, odom_k), self.params.motion)
+
+    def _compute_to(self, k: int) -> Frame:
+        """Show row k. A row computed before (with any parameters) is re-processed from its stored
+        prediction; a row never computed is reached by running the chain from the last one that was."""
+        assert self.replay is not None
+        tr = self.track
+        if tr.version[k] >= 0:
+            res = process_scan(self.replay.scans[k], self.map, self.params, tr.pred_pose[k], tr.pred_cov[k])
+            tr.store(k, res, self.version)
+            self.index = k
+            return self._set_frame(k, self.replay.scans[k], res)
+        j = k
+        while j > 0 and tr.version[j - 1] < 0:
+            j -= 1
+        self.index = j - 1
+        return self._advance_to(k, None)
+
+    def _advance_to(self, k: int, budget_s: float | None) -> Frame:
+        """Play forward from the row on screen to row k: rows not computed with the current
+        parameters are computed from the row before (prediction from odometry, then steps 1-3).
+        With ``budget_s`` the computation stops early; the frame is then the last row done."""
+        assert self.replay is not None
+        tr, v = self.track, self.version
+        t0 = self.clock()
+        res, j = None, self.index
+        for j in range(self.index + 1, k + 1):
+            if tr.version[j] == v and j < k:
+                res = None
+                continue
+            if tr.version[j] == v:
+                pred, pcov = tr.pred_pose[j], tr.pred_cov[j]
+            else:
+                pred, pcov = self._prediction(j)
+            res = process_scan(self.replay.scans[j], self.map, self.params, pred, pcov)
+            tr.store(j, res, v)
+            if budget_s is not None and self.clock() - t0 > budget_s:
+                break
+        if res is None:
+            res = process_scan(self.replay.scans[j], self.map, self.params, tr.pred_pose[j], tr.pred_cov[j])
+        self.index = j
+        return self._set_frame(j, self.replay.scans[j], res)
+
+    def _set_frame(self, k: int, scan: Scan, res: StepResult) -> Frame:
+        truth = self.replay.truth_xyt[k] if self.has_truth else None
+        self.serial += 1
+        self.frame = Frame(k, self.n_scans, scan, res, truth, self.serial)
+        return self.frame
+
+    # -- playback ----------------------------------------------------------------------------------
+    def play(self) -> None:
+        with self._lock:
+            self.playing = True
+            self._last_tick = None
+            self._factor_window.clear()
+
+    def pause(self) -> None:
+        with self._lock:
+            self.playing = False
+
+    def set_speed(self, factor: float) -> None:
+        with self._lock:
+            if not factor > 0:
+                raise VeclocError(f"replay speed must be positive, got {factor}")
+            self.speed = float(factor)
+            self._factor_window.clear()
+
+    def step(self, n: int = 1) -> Frame | None:
+        """Pause and move ``n`` scans (negative: back)."""
+        with self._lock:
+            self.playing = False
+            return self.seek(self.index + n)
+
+    def seek(self, k: int) -> Frame | None:
+        """Show scan k (clamped to the replay); the clock jumps there."""
+        with self._lock:
+            if self.replay is None:
+                return None
+            k = int(np.clip(k, 0, len(self.replay) - 1))
+            frame = self._compute_to(k)
+            self._t_log = float(self._times[k])
+            self._factor_window.clear()
+            return frame
+
+    def tick(self, now: float | None = None, *, wait_s: float = 0.0) -> bool:
+        """Advance the source to the clock; True if the frame changed.
+
+        Replay: the log clock runs at ``speed`` times the wall clock; every scan up to it is
+        processed (within ``tick_budget_s``; if that is not enough the log clock waits for the
+        computation instead of running away). Live: the newest scan is processed, older ones
+        that arrived meanwhile were dropped by the slot (waits up to ``wait_s`` for one).
+        """
+        if self.live is not None:
+            return self._tick_live(wait_s)
+        with self._lock:
+            now = self.clock() if now is None else now
+            if self.replay is None or not self.playing:
+                self._last_tick = now
+                return False
+            if self._last_tick is None:
+                self._last_tick = now
+                return False
+            dt, self._last_tick = max(0.0, now - self._last_tick), now
+            self._t_log += dt * self.speed
+            n = len(self.replay)
+            target = int(np.searchsorted(self._times, self._t_log, side="right")) - 1
+            if target >= n - 1 and self.index == n - 1:
+                if not self.loop:
+                    self.playing = False
+                    return False
+                # wrap around: start again from the first scan
+                self._t_log = float(self._times[0])
+                self._factor_window.clear()
+                self._compute_to(0)
+                return True
+            target = min(max(target, self.index), n - 1)
+            if target == self.index:
+                return False
+            frame = self._advance_to(target, self.tick_budget_s)
+            if frame.index < target:  # behind: the clock waits for the computation
+                self._t_log = float(self._times[frame.index])
+            self._factor_window.append((now, float(self._times[frame.index])))
+            while len(self._factor_window) > 2 and now - self._factor_window[0][0] > 2.0:
+                self._factor_window.popleft()
+            (w0, t0), (w1, t1) = self._factor_window[0], self._factor_window[-1]
+            if w1 > w0:
+                self.replay_factor = (t1 - t0) / (w1 - w0)
+            if frame.index % 50 == 0 or frame.index == n - 1:
+                self.track_serial += 1
+            return True
+
+    def _tick_live(self, wait_s: float) -> bool:
+        src = self.live
+        if src is None:
+            return False
+        scan = src.slot.take(wait_s)
+        with self._lock:
+            if self.live is not src or scan is None or self._localizer is None:
+                return False
+            t0 = time.monotonic()
+            res = self._localizer.step(scan)
+            k = self.track.n
+            self.track.store(k, res, self.version)
+            self._live_scans = [scan]  # only the newest is kept (re-processing on a parameter change)
+            self.live_processed += 1
+            self.live_latency_s = time.monotonic() - t0
+            self._set_frame(k, scan, res)
+            self.index = k
+            if k % 20 == 0:
+                self.track_serial += 1
+            return True
+
+    # -- background re-run -------------------------------------------------------------------------
+    def start_rerun(self) -> threading.Thread | None:
+        """Re-run the whole replay with the current parameters in a thread (restarting a running one)."""
+        with self._lock:
+            if self.replay is None or self.live is not None:
+                return None
+            self.cancel_rerun()
+            cancel = threading.Event()
+            self._bg_cancel = cancel
+            bg = Track(len(self.replay))
+            self._bg_track = bg
+            self.rerun_progress = 0.0
+            args = (self.replay, self.map, self.params, self.version, bg, cancel)
+            self._bg_thread = threading.Thread(target=self._rerun, args=args, name="rerun", daemon=True)
+            self._bg_thread.start()
+            return self._bg_thread
+
+    def cancel_rerun(self) -> None:
+        """Stop a running re-run (it notices within one scan; never joined here: it may wait for our lock)."""
+        self._bg_cancel.set()
+        self._bg_thread = None
+        self._bg_track = None
+        self.rerun_progress = 1.0
+
+    @property
+    def rerunning(self) -> bool:
+        return self._bg_thread is not None and self._bg_thread.is_alive()
+
+    def wait_rerun(self, timeout_s: float | None = None) -> bool:
+        th = self._bg_thread
+        if th is not None:
+            th.join(timeout_s)
+        return not self.rerunning
+
+    def _rerun(self, replay: Replay, vm, params, version, bg: Track, cancel: threading.Event) -> None:
+        t0 = time.perf_counter()
+        try:
+            loc = Localizer(vm, params, init_pose=replay.start_pose)
+            n = len(replay)
+            for k, scan in enumerate(replay.scans):
+                if cancel.is_set():
+                    return
+                bg.store(k, loc.step(scan), version)
+                if k % 200 == 0:
+                    self.rerun_progress = (k + 1) / n
+                    self.track_serial += 1
+                    time.sleep(0)  # let the playback and GUI threads in
+        except VeclocError as err:
+            self.errors.append(f"re-run failed: {err}")
+            return
+        with self._lock:
+            if cancel.is_set() or version != self.version or self.replay is not replay:
+                return
+            self.track = bg
+            self._bg_track = None
+            self.rerun_progress = 1.0
+            self.rerun_seconds = time.perf_counter() - t0
+            self.track_serial += 1
+            self._compute_to(self.index)
+
+    # -- what the plots and the status line show ---------------------------------------------------
+    def plot_track(self) -> Track:
+        """The re-run's partial track while it runs (plots fill in with the progress bar), else the track."""
+        bg = self._bg_track
+        return bg if bg is not None and self.rerunning else self.track
+
+    def plot_data(self) -> dict[str, np.ndarray | None]:
+        """Per-scan series for the plots: time, timings [ms], 3-sigma [m, m, rad], errors, counts."""
+        with self._lock:
+            tr = self.plot_track()
+            n = tr.n
+            mask = tr.version[:n] >= 0
+            idx = np.flatnonzero(mask)
+            t0 = float(self._times[0]) if self._times.size else (float(tr.t[0]) if n else 0.0)
+            out: dict[str, np.ndarray | None] = {
+                "index": idx,
+                "t_s": tr.t[idx] - t0,
+                "timings_ms": tr.timings_s[idx] * 1e3,
+                "sigma3": 3.0 * np.sqrt(np.maximum(np.diagonal(tr.cov[idx], axis1=1, axis2=2), 0.0)),
+                "n_vectors": tr.n_vectors[idx].astype(float),
+                "n_matches": tr.n_matches[idx].astype(float),
+                "status": tr.status[idx],
+                "pose": tr.pose[idx],
+                "error": None,
+            }
+            if self.has_truth:
+                err = tr.pose[idx] - self.replay.truth_xyt[idx]
+                err[:, 2] = wrap_angle(err[:, 2])
+                out["error"] = err
+            return out
+
+    def trajectories(self) -> dict[str, np.ndarray]:
+        """(K, 2) polylines: estimated (computed rows), odometry and truth (replay) in the map frame."""
+        with self._lock:
+            tr = self.track
+            n = tr.n
+            est = tr.pose[:n][tr.version[:n] >= 0, :2]
+            out = {"estimated": est}
+            if self.live is None and self.replay is not None:
+                out["odometry"] = self._odom_map[:, :2]
+                if self.replay.truth_xyt is not None:
+                    out["truth"] = self.replay.truth_xyt[:, :2]
+            return out
+
+    def status(self) -> dict:
+        """Numbers for the status line."""
+        with self._lock:
+            f = self.frame
+            st: dict = {
+                "source": self.source_name,
+                "index": f.index if f else -1,
+                "n_scans": self.n_scans,
+                "playing": self.playing,
+                "speed": self.speed,
+                "replay_factor": self.replay_factor,
+                "version": self.version,
+                "rerun_progress": self.rerun_progress,
+            }
+            if f is not None:
+                r = f.result
+                st.update(
+                    t_s=r.t,
+                    n_vectors=r.n_scan_vectors,
+                    n_matches=r.n_matches,
+                    status=str(r.status),
+                    reason=r.reason,
+                    timings_ms={k: 1e3 * v for k, v in r.timings_s.items()},
+                    pose=tuple(float(v) for v in r.pose),
+                    sigma3=tuple(3 * float(np.sqrt(max(r.cov[i, i], 0.0))) for i in range(3)),
+                )
+                if f.truth_xyt is not None:
+                    e = r.pose - f.truth_xyt
+                    st["error_m"] = float(np.hypot(e[0], e[1]))
+                    st["error_rad"] = float(wrap_angle(e[2]))
+            if self.live is not None:
+                slot = self.live.slot
+                st.update(
+                    live_received=self.live.received,
+                    live_processed=self.live_processed,
+                    live_dropped=slot.dropped,
+                    live_rate_hz=self.live.rate_hz,
+                    recording=self.live.recording,
+                    recorded=self.live.recorded,
+                )
+            return st
+
+    def close(self) -> None:
+        self.cancel_rerun()
+        self.close_live()
