@@ -147,14 +147,23 @@ class MapEditorPanel:
         self._nodes: dict[str, object] = {}
         self._last_matches: int | None = None
         self._build_gui(order)
-        server.scene.on_click()(self._on_click)
+        self._click_cb = server.scene.on_click()(self._on_click)
         self._refresh()
+
+    def close(self) -> None:
+        """Remove the panel: its GUI folder, its scene nodes under /edit and its click callback."""
+        with self._lock:
+            self.server.scene.remove_click_callback(self._click_cb)
+            for name in list(self._nodes):
+                self._put(name, None)
+            self.gui_folder.remove()
 
     # -- GUI ------------------------------------------------------------------------------------
     def _build_gui(self, order: float | None) -> None:
         gui = self.server.gui
         p = self.editor.params
-        with gui.add_folder("Map editor", order=order, expand_by_default=True):
+        self.gui_folder = gui.add_folder("Map editor", order=order, expand_by_default=True)
+        with self.gui_folder:
             self.gui_status = gui.add_markdown("")
             with gui.add_folder("Open map", expand_by_default=False):
                 self.gui_upload = gui.add_upload_button("Upload DXF or JSON", mime_type=".dxf,.json", icon=None)
@@ -206,43 +215,80 @@ class MapEditorPanel:
                 self.gui_save = gui.add_button("Save map")
                 self.gui_download_dxf = gui.add_button("Download DXF")
                 self.gui_download_json = gui.add_button("Download JSON")
-        wire = [
-            (self.gui_read_path, self._on_read_path),
-            (self.gui_seed_click, lambda _e: self._set_mode("seed")),
-            (self.gui_preview_btn, lambda _e: self._preview()),
-            (self.gui_apply, lambda _e: self._apply_preview()),
-            (self.gui_discard, lambda _e: self._discard_preview()),
-            (self.gui_set_ends, lambda _e: self._edit(self._set_endpoints)),
-            (self.gui_flip, lambda _e: self._edit(self.editor.flip)),
-            (self.gui_delete, lambda _e: self._edit(self.editor.delete)),
-            (self.gui_split, lambda _e: self._set_mode("split")),
-            (self.gui_merge, lambda _e: self._edit(self.editor.merge_collinear)),
-            (self.gui_draw, lambda _e: self._set_mode("draw1")),
-            (self.gui_reorient, lambda _e: self._set_mode("reorient")),
-            (self.gui_merge_all, lambda _e: self._edit(self.editor.merge_all_collinear)),
-            (self.gui_cancel, lambda _e: self._set_mode("select")),
-            (self.gui_undo, lambda _e: self._edit(self.editor.undo)),
-            (self.gui_redo, lambda _e: self._edit(self.editor.redo)),
-            (self.gui_save, lambda _e: self._save()),
-            (self.gui_download_dxf, lambda e: self._download(e, "dxf")),
-            (self.gui_download_json, lambda e: self._download(e, "json")),
-        ]
-        for handle, fn in wire:
-            handle.on_click(self._guarded(fn))
-        self.gui_upload.on_upload(self._guarded(self._on_upload))
+        # every button is a named action; :meth:`run` calls the same ones (tests, scripts)
+        self._actions: dict[str, Callable[[object], object]] = {
+            "read_path": lambda _c: self._read_path(),
+            "seed_by_click": lambda _c: self._set_mode("seed"),
+            "preview": lambda _c: self._preview(),
+            "apply": lambda _c: self._apply_preview(),
+            "discard": lambda _c: self._discard_preview(),
+            "set_endpoints": lambda _c: self._edit(self._set_endpoints),
+            "flip": lambda _c: self._edit(self.editor.flip),
+            "delete": lambda _c: self._edit(self.editor.delete),
+            "split_at_click": lambda _c: self._set_mode("split"),
+            "merge": lambda _c: self._edit(self.editor.merge_collinear),
+            "draw": lambda _c: self._set_mode("draw1"),
+            "reorient_from_click": lambda _c: self._set_mode("reorient"),
+            "merge_all": lambda _c: self._edit(self.editor.merge_all_collinear),
+            "cancel": lambda _c: self._set_mode("select"),
+            "undo": lambda _c: self._edit(self.editor.undo),
+            "redo": lambda _c: self._edit(self.editor.redo),
+            "save": lambda _c: self._save(),
+            "download_dxf": lambda c: self._download(c, "dxf"),
+            "download_json": lambda c: self._download(c, "json"),
+        }
+        buttons = {
+            "read_path": self.gui_read_path,
+            "seed_by_click": self.gui_seed_click,
+            "preview": self.gui_preview_btn,
+            "apply": self.gui_apply,
+            "discard": self.gui_discard,
+            "set_endpoints": self.gui_set_ends,
+            "flip": self.gui_flip,
+            "delete": self.gui_delete,
+            "split_at_click": self.gui_split,
+            "merge": self.gui_merge,
+            "draw": self.gui_draw,
+            "reorient_from_click": self.gui_reorient,
+            "merge_all": self.gui_merge_all,
+            "cancel": self.gui_cancel,
+            "undo": self.gui_undo,
+            "redo": self.gui_redo,
+            "save": self.gui_save,
+            "download_dxf": self.gui_download_dxf,
+            "download_json": self.gui_download_json,
+        }
+        for name, handle in buttons.items():
+            handle.on_click(lambda event, name=name: self.run(name, event.client))
+        self.gui_upload.on_upload(lambda event: self.upload(event.target.value.name, event.target.value.content))
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The names :meth:`run` accepts, one per button."""
+        return tuple(self._actions)
+
+    def run(self, action: str, client=None) -> bool:
+        """Do what the button ``action`` does (``client``: the browser asking, for downloads); False on an error."""
+        return self._guarded(self._actions[action])(client)
+
+    def upload(self, name: str, content: bytes) -> bool:
+        """An uploaded file: read it with the import options and show the preview (as the upload button does)."""
+        return self._guarded(self._on_upload)(str(name), bytes(content))
 
     def _guarded(self, fn: Callable) -> Callable:
         """Run a callback under the lock; vecloc errors become notifications, nothing else stops the server."""
 
-        def run(*args):
+        def run(*args) -> bool:
             with self._lock:
                 try:
                     fn(*args)
+                    return True
                 except VeclocError as err:
                     self._say(str(err), "error")
                 except Exception as err:  # a bug: keep the server alive, but say so and log it
                     log.exception("map editor callback failed")
                     self._say(f"internal error: {err!r}", "error")
+                return False
 
         return run
 
@@ -297,7 +343,14 @@ class MapEditorPanel:
         xy = ray_to_plane_xy(event.ray_origin, event.ray_direction)
         if xy is None:
             return
-        self._guarded(self.handle_click)(xy, self._pixel_m(event.client, xy))
+        self.click(xy, self._pixel_m(event.client, xy))
+
+    def click(self, xy, pixel_m: float = 0.0) -> bool:
+        """A click at ``xy`` [m] on the map plane, as from the scene; False on an error.
+
+        ``pixel_m`` (the size of a screen pixel there) widens the pick radius to ``pick_radius_px`` pixels.
+        """
+        return self._guarded(self._handle_click)(xy, pixel_m)
 
     def _pixel_m(self, client, xy) -> float:
         """The size of one screen pixel at ``xy`` on the z = 0 plane [m] (0 when the camera is unknown)."""
@@ -308,7 +361,7 @@ class MapEditorPanel:
         except (AssertionError, AttributeError, TypeError, ValueError):
             return 0.0
 
-    def handle_click(self, xy, pixel_m: float = 0.0) -> None:
+    def _handle_click(self, xy, pixel_m: float = 0.0) -> None:
         """A click at ``xy`` [m] on the map plane; ``pixel_m`` widens the pick radius to ``pick_radius_px`` pixels."""
         xy = np.asarray(xy, np.float64).reshape(2)
         self.last_click_xy = xy
@@ -348,12 +401,11 @@ class MapEditorPanel:
                 self._refresh()
 
     # -- import ---------------------------------------------------------------------------------
-    def _on_upload(self, event) -> None:
-        f = event.target.value
-        self._import_bytes, self._import_name, self._import_path = bytes(f.content), str(f.name), None
+    def _on_upload(self, name: str, content: bytes) -> None:
+        self._import_bytes, self._import_name, self._import_path = content, name, None
         self._preview()
 
-    def _on_read_path(self, _event) -> None:
+    def _read_path(self) -> None:
         path = self.gui_path.value.strip()
         if not path:
             raise EditError("type the path of a .dxf or .json file first")
@@ -417,12 +469,12 @@ class MapEditorPanel:
         stem = Path(src.removeprefix("upload:")).stem or "map"
         return f"{stem}-edited.{fmt}"
 
-    def _download(self, event, fmt: str) -> None:
+    def _download(self, client, fmt: str) -> None:
         self._sync()
-        data = map_bytes(self.editor.map, fmt)
-        if event.client is None:
+        if client is None:
             raise EditError("no browser to send the download to")
-        event.client.send_file_download(self.download_name(fmt), data)
+        data = map_bytes(self.editor.map, fmt)
+        client.send_file_download(self.download_name(fmt), data)
         self._say(f"sent {self.download_name(fmt)} ({len(data)} bytes)")
 
     # -- drawing --------------------------------------------------------------------------------
@@ -517,9 +569,11 @@ class MapEditorPanel:
             self.gui_selection.content = (
                 f"**Vector {info['index']}** on layer `{info['layer']}`  \n"
                 f"length {info['length_m']:.3f} m, direction {info['direction_deg']:.1f} deg  \n"
-                f"start {_fmt_xy(info['start_xy'])} -> end {_fmt_xy(info['end_xy'])}  \n"
-                f"matched by {self._matches_on(sel)} scan vector(s) of the current scan"
+                f"start {_fmt_xy(info['start_xy'])} -> end {_fmt_xy(info['end_xy'])}"
             )
+            matched = self._matches_on(sel)
+            if matched is not None:
+                self.gui_selection.content += f"  \nmatched by {matched} scan vector(s) of the current scan"
             self.gui_x1.value, self.gui_y1.value = info["start_xy"]
             self.gui_x2.value, self.gui_y2.value = info["end_xy"]
         else:
@@ -547,11 +601,11 @@ class MapEditorPanel:
         self._refresh_status(scan_effect=scan_effect)
         self._draw()
 
-    def _matches_on(self, index: int) -> str:
+    def _matches_on(self, index: int) -> int | None:
         res = self._scan_result()
         if res is None:
-            return "?"
-        return str(int(np.count_nonzero(np.asarray(res.matches.map_index) == index)))
+            return None
+        return int(np.count_nonzero(np.asarray(res.matches.map_index) == index))
 
     def _scan_result(self):
         if self._get_scan_result is None:

@@ -481,3 +481,171 @@ def test_real_floor_plan_edits_and_saves(shared_data, tmp_path):
     out = ed.save(tmp_path / "plan.dxf")
     back = read_dxf(out, clean=False)
     assert np.array_equal(back.segments, me.flipped(vm, i).segments)
+
+
+# -- the panel, driven without a browser -------------------------------------------------------
+class FakeResult:
+    """The parts of a StepResult the panel reads."""
+
+    def __init__(self, map_index):
+        self.matches = type("M", (), {"map_index": np.asarray(map_index)})()
+        self.n_matches = len(map_index)
+        self.n_scan_vectors = 7
+        self.status = "ok"
+
+
+class Host:
+    def __init__(self, vm):
+        self.vm, self.reasons, self.notes = vm, [], []
+
+    def get_map(self):
+        return self.vm
+
+    def set_map(self, vm, reason):
+        self.vm = vm
+        self.reasons.append(reason)
+
+    def notify(self, title, body, level):
+        self.notes.append((level, body))
+
+
+@pytest.fixture(scope="module")
+def viser_server():
+    import socket
+
+    import viser
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def panel(viser_server):
+    from app.mapedit_gui import MapEditorPanel
+
+    host = Host(room_map())
+    p = MapEditorPanel(
+        viser_server, host.get_map, host.set_map, host.notify, lambda: FakeResult([0, 0, 5]), pick_radius_px=0.0
+    )
+    p.host = host
+    yield p
+    p.close()
+
+
+def test_panel_click_selects_and_shows_the_properties(panel):
+    assert panel.click((3.0, 0.2))
+    assert panel.editor.selection == 0
+    assert "Vector 0" in panel.gui_selection.content and "matched by 2 scan vector(s)" in panel.gui_selection.content
+    assert (panel.gui_x1.value, panel.gui_y1.value, panel.gui_x2.value, panel.gui_y2.value) == (0, 0, 10, 0)
+    assert not panel.gui_flip.disabled and "/edit/selection/line" in panel._nodes
+    assert "3 matches" in panel.gui_status.content
+    panel.click((3.0, 3.0))  # nowhere near a vector
+    assert panel.editor.selection is None and panel.gui_flip.disabled
+    assert "/edit/selection/line" not in panel._nodes
+    # the pick radius grows to pick_radius_px pixels of the view
+    panel.pick_radius_px = 10.0
+    panel.click((3.0, 1.0), pixel_m=0.11)
+    assert panel.editor.selection == 0
+
+
+def test_panel_edits_reach_the_host_and_undo_redo(panel):
+    host = panel.host
+    original = host.vm
+    panel.click((5.0, 6.1))
+    assert panel.run("flip")
+    assert host.reasons == ["flip 2"] and host.vm.segments[2].tolist() == [0, 6, 10, 6]
+    assert panel.run("undo") and host.vm is original and host.reasons[-1] == "undo flip 2"
+    assert panel.run("redo") and host.vm.segments[2].tolist() == [0, 6, 10, 6]
+    assert panel.run("split_at_click") and panel.mode == "split"
+    panel.click((4.0, 6.0))
+    assert host.reasons[-1] == "split 2" and len(host.vm) == 9 and panel.mode == "select"
+    assert panel.run("merge") and len(host.vm) == 8 and host.reasons[-1] == "merge 2"
+    panel.gui_x1.value, panel.gui_y1.value = -1.0, 6.5
+    assert panel.run("set_endpoints") and host.vm.segments[2].tolist() == [-1, 6.5, 10, 6]
+    assert panel.run("delete") and len(host.vm) == 7 and panel.editor.selection is None
+    while panel.editor.can_undo:
+        assert panel.run("undo")
+    assert host.vm is original and panel.gui_undo.disabled and not panel.gui_redo.disabled
+
+
+def test_panel_draws_with_snapping_and_reorients_from_a_click(panel):
+    host = panel.host
+    assert panel.run("draw")
+    panel.click((9.9, 5.93))  # snaps to the room corner (10, 6)
+    assert panel.mode == "draw2" and "/edit/draw/first" in panel._nodes
+    panel.click((4.05, 3.02))  # snaps to the pillar's corner (4, 3)
+    assert host.vm.segments[-1].tolist() == [10, 6, 4, 3] and panel.editor.selection == 8
+    panel.run("undo")
+    host_flipped = me.flipped(host.vm, [0, 5])
+    host.set_map(host_flipped, "outside")  # the host switched maps: the editor follows
+    assert panel.run("reorient_from_click")
+    panel.click((1.0, 1.0))
+    assert ("info", "the map was changed outside the editor; edit history cleared") in host.notes
+    assert free_on_left(host.vm, (1, 1)).all() and host.reasons[-1] == "re-orient"
+    assert panel.editor.history == ["re-orient"]
+
+
+def test_panel_import_preview_apply_and_seed_by_click(panel):
+    host = panel.host
+    original = host.vm
+    data = me.map_bytes(me.flipped(room_map(), [0, 2, 5]), "dxf")
+    panel.gui_layers.value = "WALLS"
+    panel.gui_clean.value = False
+    assert panel.upload("plan.dxf", data)
+    assert panel.preview is not None and len(panel.preview) == 4 and host.vm is original  # a preview only
+    assert "/edit/preview" in panel._nodes and "`WALLS`" in panel.gui_import_info.content
+    assert not panel.gui_apply.disabled
+    assert panel.run("seed_by_click")
+    panel.click((1.0, 1.0))
+    assert panel.gui_seeds.value == "1.000,1.000" and panel.preview is not None
+    assert free_on_left(panel.preview, (1, 1)).all()
+    assert panel.run("apply")
+    assert len(host.vm) == 4 and host.reasons[-1] == "import plan.dxf" and "/edit/preview" not in panel._nodes
+    assert host.vm.meta["source"] == "upload:plan.dxf"
+    assert panel.run("undo") and host.vm is original
+    assert not panel.upload("notes.txt", b"hello")
+    assert host.notes[-1][0] == "error" and ".dxf or .json" in host.notes[-1][1]
+
+
+def test_panel_save_refuses_the_source_until_confirmed_and_download_needs_a_browser(panel, tmp_path):
+    host = panel.host
+    src = tmp_path / "room.json"
+    me.save_edited(room_map(), src)
+    panel.gui_path.value = str(src)
+    assert panel.run("read_path") and panel.run("apply")
+    panel.editor.select(1)
+    panel.run("flip")
+    panel.gui_save_path.value = str(src)
+    assert not panel.run("save")
+    assert "source file" in host.notes[-1][1] and me.same_vectors(load_map(src), room_map())
+    panel.gui_confirm.value = True
+    assert panel.run("save") and me.same_vectors(load_map(src), me.flipped(room_map(), 1))
+    assert panel.gui_confirm.value is False  # the confirmation is used once
+    assert not panel.run("download_dxf")
+    assert "no browser" in host.notes[-1][1]
+    assert panel.download_name("dxf") == "room-edited.dxf"
+
+
+def test_panel_refusals_are_notifications(panel):
+    host = panel.host
+    assert not panel.run("flip")
+    assert host.notes[-1] == ("error", "no vector selected")
+    assert not panel.run("split_at_click")
+    assert not panel.run("apply")
+    assert not panel.run("undo")
+    assert sorted(panel.actions) == sorted(
+        "read_path seed_by_click preview apply discard set_endpoints flip delete split_at_click merge draw "
+        "reorient_from_click merge_all cancel undo redo save download_dxf download_json".split()
+    )
+
+
+def test_ray_to_plane():
+    from app.mapedit_gui import ray_to_plane_xy
+
+    assert ray_to_plane_xy((1, 2, 10), (0.1, -0.2, -1)).tolist() == pytest.approx([2.0, 0.0])
+    assert ray_to_plane_xy((1, 2, 10), (0, 0, 1)) is None  # pointing away
+    assert ray_to_plane_xy((1, 2, 10), (1, 0, 0)) is None  # parallel
