@@ -235,7 +235,13 @@ class LiveSource:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    @property
+    def started(self) -> bool:
+        return self._thread is not None
+
     def start(self) -> LiveSource:
+        if self._thread is not None:
+            return self
         self._thread = threading.Thread(target=self._run, name=f"live:{self.name}", daemon=True)
         self._thread.start()
         return self

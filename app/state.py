@@ -229,7 +229,7 @@ class AppState:
             self.frame = None
             self.playing = True
             self.track_serial += 1
-            if not source.running:
+            if not source.started:
                 source.start()
 
     def close_live(self) -> None:
@@ -327,7 +327,7 @@ class AppState:
         With ``budget_s`` the computation stops early; the frame is then the last row done."""
         assert self.replay is not None
         tr, v = self.track, self.version
-        t0 = self.clock()
+        t0 = time.perf_counter()
         res, j = None, self.index
         for j in range(self.index + 1, k + 1):
             if tr.version[j] == v and j < k:
@@ -339,7 +339,7 @@ class AppState:
                 pred, pcov = self._prediction(j)
             res = process_scan(self.replay.scans[j], self.map, self.params, pred, pcov)
             tr.store(j, res, v)
-            if budget_s is not None and self.clock() - t0 > budget_s:
+            if budget_s is not None and time.perf_counter() - t0 >= budget_s:
                 break
         if res is None:
             res = process_scan(self.replay.scans[j], self.map, self.params, tr.pred_pose[j], tr.pred_cov[j])
