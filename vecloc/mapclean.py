@@ -139,6 +139,24 @@ def points_in_polygon(points_xy: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return (np.count_nonzero(straddle & (px < x_cross), axis=1) % 2) == 1
 
 
+def _point_segment_distance(p_xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Distance from one point to each segment [m]."""
+    a, d = seg[:, 0:2], seg[:, 2:4] - seg[:, 0:2]
+    t = np.clip(np.einsum("ij,ij->i", p_xy - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+    return np.hypot(*(a + t[:, None] * d - p_xy).T)
+
+
+def _crosses_any(p_xy: np.ndarray, q_xy: np.ndarray, seg: np.ndarray) -> bool:
+    """Whether the straight line p -> q crosses or touches any segment."""
+    r = q_xy - p_xy
+    a, s = seg[:, 0:2] - p_xy, seg[:, 2:4] - seg[:, 0:2]
+    den = r[0] * s[:, 1] - r[1] * s[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (a[:, 0] * s[:, 1] - a[:, 1] * s[:, 0]) / den
+        u = (a[:, 0] * r[1] - a[:, 1] * r[0]) / den
+    return bool(np.any((np.abs(den) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)))
+
+
 def _ray_hits(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """Distance along each unit ray (R, 2) from one origin to its first hit among segments [m], inf if none."""
     if seg.shape[0] == 0:
@@ -484,7 +502,8 @@ def orient_outlines(
         other = near[loops_c[near] != a]
         d_self = _ray_hits(outside_pt[a], dirs, seg[own])
         d_other = _ray_hits(outside_pt[a], dirs, seg[other])
-        away = d_self > 1e-3 * np.hypot(*(hi[a] - lo[a]))  # rays not going straight back into the outline
+        outward = outside_pt[a] - inside_pt[a]
+        away = dirs @ outward > 1e-9 * np.linalg.norm(outward)  # rays leaving the edge, not back into the outline
         hits = np.count_nonzero(away & (d_other < d_self) & (d_other <= enclosure_range_m))
         is_room[a] = hits < enclosure_share * max(1, np.count_nonzero(away))
     # nested outlines alternate between room and obstacle (parents are larger: go by depth)
@@ -568,14 +587,24 @@ def orient_from_seeds(
     labels, _ = ndimage.label(~occupied)  # 4-connected free space
     seed_ij = np.floor((seeds - lo) / cell).astype(np.int64)
     seed_labels = []
-    for (ix, iy), (sx, sy) in zip(seed_ij, seeds):
-        if labels[iy, ix] == 0:  # on a line: take the nearest free cell within two cells
-            win = labels[max(iy - 2, 0) : iy + 3, max(ix - 2, 0) : ix + 3]
-            if not win.any():
-                raise MapError(f"seed point {sx:g},{sy:g} lies on a wall; move it into free space")
-            seed_labels.extend(np.unique(win[win > 0]).tolist())
-        else:
+    for (ix, iy), xy_seed in zip(seed_ij, seeds):
+        if labels[iy, ix] > 0:
             seed_labels.append(int(labels[iy, ix]))
+            continue
+        # the seed's cell holds a line: take the nearest free cell that the seed sees directly
+        if _point_segment_distance(xy_seed, seg).min() < 1e-3:
+            raise MapError(f"seed point {xy_seed[0]:g},{xy_seed[1]:g} lies on a wall; move it into free space")
+        jy, jx = np.mgrid[max(iy - 3, 0) : iy + 4, max(ix - 3, 0) : ix + 4]
+        jy, jx = jy.ravel(), jx.ravel()
+        ok = labels[jy, jx] > 0
+        centres = lo + (np.stack([jx[ok], jy[ok]], axis=1) + 0.5) * cell
+        order = np.argsort(np.hypot(*(centres - xy_seed).T))
+        for k in order:
+            if not _crosses_any(xy_seed, centres[k], seg):
+                seed_labels.append(int(labels[jy[ok][k], jx[ok][k]]))
+                break
+        else:
+            raise MapError(f"seed point {xy_seed[0]:g},{xy_seed[1]:g} is boxed in by walls; move it into free space")
     free = np.isin(labels, np.asarray(seed_labels))
     # probe both sides
     u, _ = _unit_dirs(seg)
