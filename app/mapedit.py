@@ -82,7 +82,8 @@ class EditParams:
     merge_angle_tol_rad: float = math.radians(1.0)  # collinear merge: directions this close are parallel
     check_tol_m: float = 1e-6  # validation: zero length, duplicates, crossings beyond the end points
     seed_cell_m: float = 0.05  # free-space grid for re-orientation (vecloc.mapclean.orient_from_seeds)
-    history_depth: int = 500  # undo steps kept (each holds one immutable map)
+    history_depth: int = 500  # undo steps kept (each holds one immutable map) ...
+    history_mb: float = 512.0  # ... and at most this much memory of vector arrays [MB]
 
     def __post_init__(self) -> None:
         for name in ("pick_radius_m", "snap_tol_m", "min_length_m", "merge_dist_tol_m", "check_tol_m", "seed_cell_m"):
@@ -93,6 +94,8 @@ class EditParams:
             raise ParameterError(f"merge_angle_tol_rad must be in (0, 10 deg], got {self.merge_angle_tol_rad}")
         if not (1 <= self.history_depth <= 100_000):
             raise ParameterError(f"history_depth must be in [1, 100000], got {self.history_depth}")
+        if not (1.0 <= self.history_mb <= 1e6):
+            raise ParameterError(f"history_mb must be in [1, 1e6] MB, got {self.history_mb}")
 
 
 @dataclass(frozen=True)
@@ -661,8 +664,13 @@ class MapEditor:
         if vm is self._map or same_vectors(vm, self._map):
             return EditResult(label, False, self._selection, detail or "nothing changed", dict(report or {}))
         self._undo.append(_Step(label, self._map, self._selection, vm, selection))
-        del self._undo[: max(0, len(self._undo) - self.params.history_depth)]
         self._redo.clear()
+        del self._undo[: max(0, len(self._undo) - self.params.history_depth)]
+        # each step keeps its 'before' map alive: 36 bytes per vector (two points and a layer id)
+        budget = self.params.history_mb * 1e6
+        used = np.cumsum([36.0 * len(s.before) for s in reversed(self._undo)])
+        keep = max(1, int(np.searchsorted(used, budget, side="right")))
+        del self._undo[: max(0, len(self._undo) - keep)]
         self._map, self._selection, self._findings = vm, selection, None
         return EditResult(label, True, selection, detail, dict(report or {}))
 

@@ -299,6 +299,11 @@ def test_a_new_edit_clears_redo_and_history_depth_is_bounded():
     assert ed.can_redo
     ed.delete(0)
     assert not ed.can_redo
+    big = VectorMap.from_segments(np.column_stack([np.arange(40_000.0), np.zeros((40_000, 2)), np.ones(40_000)]))
+    ed = me.MapEditor(big, me.EditParams(history_mb=5.0))  # 1.44 MB per step: three steps fit
+    for i in range(6):
+        ed.flip(i)
+    assert len(ed.history) == 3
 
 
 def test_a_refused_edit_changes_nothing():
