@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from vecloc.errors import MapError
 from vecloc.sim.raycast import raycast
 from vecloc.sim.simulate import SimConfig, SimError, simulate_run
 from vecloc.sim.worlds import (
     MIN_CLEARANCE_M,
     clean_world,
     cluttered_world,
-    corridor_world,
     load_world,
     path_clearance_m,
     rect_xy,
@@ -212,12 +212,19 @@ def test_dxf_round_trip(tmp_path):
     np.testing.assert_allclose(back.path_xy, w.path_xy, atol=1e-9)
 
 
-def test_corridor_world_like_the_real_run():
-    w = corridor_world()
-    assert w.map.meta["doors"] == 41
-    assert abs(w.path_length_m - 135.0) < 1.0
-    assert path_clearance_m(w.path_xy, w.obstacles_xy) >= MIN_CLEARANCE_M
-    seg = w.map.segments
-    assert 0.5 * np.sum(seg[:, 0] * seg[:, 3] - seg[:, 2] * seg[:, 1]) > 0  # counter-clockwise
-    run = simulate_run(w, SimConfig(), max_scans=200)
-    assert run.obstacle_ratio < 0.1
+def test_load_world_with_map_layers_and_given_path():
+    from pathlib import Path
+
+    dxf = Path(__file__).resolve().parent.parent / "maps" / "corridor.dxf"
+    if not dxf.is_file():
+        pytest.skip("maps/corridor.dxf is not in this checkout")
+    path = np.array([(0.0, 0.0), (60.0, 0.0), (60.0, 30.0), (15.0, 30.0)])
+    w = load_world(dxf, path_xy=path, map_layers=("WALLS", "DOORS", "GLASS"))
+    walls_only = load_world(dxf, path_xy=path)
+    assert len(walls_only.map) < len(w.map)
+    assert w.path_length_m == pytest.approx(135.0)
+    assert len(w.obstacles_xy) == 0
+    run = simulate_run(w, SimConfig(dropout_prob=0.0), max_scans=5)
+    assert run.obstacle_ratio == 0.0 and np.isfinite(run.scans[0].ranges_m).sum() > 300
+    with pytest.raises(MapError, match="no path"):
+        load_world(dxf)

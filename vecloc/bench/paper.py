@@ -184,15 +184,25 @@ def _localization(quick: bool, seed: int, log) -> tuple[dict, dict, dict]:
     return ratios, detail, keep
 
 
-def _corridor(quick: bool, seed: int, log) -> tuple[dict, dict]:
-    """The proposed method through the 135 m corridor (the paper's real run, Sec. 3.2)."""
+#: the project's map of the paper's real run and the path its README gives (maps/README.md)
+CORRIDOR_DXF = Path(__file__).resolve().parents[2] / "maps" / "corridor.dxf"
+CORRIDOR_LAYERS = ("WALLS", "DOORS", "GLASS")
+CORRIDOR_PATH_XY = ((0.0, 0.0), (60.0, 0.0), (60.0, 30.0), (15.0, 30.0))
+
+
+def _corridor(quick: bool, seed: int, log) -> tuple[dict | None, dict | None]:
+    """The proposed method through ``maps/corridor.dxf``, the stand-in for the paper's real run
+    (135 m, two corners, 41 doors); None when the map is not there (an installed package)."""
     from vecloc.baselines.common import run_proposed
     from vecloc.progress import progress
     from vecloc.sim.simulate import SimConfig, simulate_run
-    from vecloc.sim.worlds import corridor_world
+    from vecloc.sim.worlds import load_world
 
+    if not CORRIDOR_DXF.is_file():
+        log(f"{CORRIDOR_DXF} not found: no corridor run")
+        return None, None
     stride = 6 if quick else 1
-    world = corridor_world()
+    world = load_world(CORRIDOR_DXF, path_xy=np.array(CORRIDOR_PATH_XY), map_layers=CORRIDOR_LAYERS)
     run = simulate_run(world, SimConfig(seed=seed))
     view = {
         "scans": run.scans[::stride],
@@ -200,13 +210,13 @@ def _corridor(quick: bool, seed: int, log) -> tuple[dict, dict]:
         "times": run.times_s[::stride],
         "odom": run.odom_xyt[::stride],
     }
-    res = run_proposed(
-        run.map, progress(view["scans"], label=f"{'corridor proposed':<24}"), None, tuple(run.truth_xyt[0])
-    )
+    label = "corridor proposed"
+    res = run_proposed(run.map, progress(view["scans"], label=f"{label:<24}"), None, tuple(run.truth_xyt[0]))
     met = method_metrics(res.poses, res.covs, view["truth"], res.times_s, res.status)
     met |= {
+        "map": "maps/corridor.dxf",
+        "map_layers": list(CORRIDOR_LAYERS),
         "path_m": world.path_length_m,
-        "doors": int(world.map.meta.get("doors", 0)),
         "map_vectors": len(world.map),
         "obstacle_ratio": run.obstacle_ratio,
         "scans_simulated": len(run.scans),
@@ -428,21 +438,23 @@ def _report(res: dict, figures: list[str]) -> str:
             f"{r['lms200_transfer_ms']:.2f} | {r['transfer_plus_localization_ms']:.2f} | {r['scan_period_ms']:.2f} |"
         )
     c = res["corridor"]
-    ins = c.get("inside_3sigma", {"x": np.nan, "y": np.nan, "theta": np.nan})
-    singular = c["status"].get("singular", 0) / max(c["scans"], 1)
-    lines += [
-        "",
-        "## The real run's stand-in: a 135 m corridor (Table 6, Figs. 18, 19)",
-        "",
-        f"The paper's real run (135 m, two corners, 41 doors, 14,838 scans) has no public data; this simulated "
-        f"corridor has the same length, corners and doors ({c['doors']} doors, most closed: an 8 cm recess; "
-        f"{c['map_vectors']} map vectors, obstacle ratio {c['obstacle_ratio'] * 100:.1f} %, "
-        f"{c['scans_simulated']:,} scans). Proposed method: mean position error "
-        f"{c['mean_position_error_m'] * mm:.2f} mm, max {c['max_position_error_m'] * mm:.1f} mm, "
-        f"{singular * 100:.0f} % of the scans singular (only parallel walls matched), true error inside the "
-        f"3-sigma bounds on {ins['x'] * 100:.1f} / {ins['y'] * 100:.1f} / {ins['theta'] * 100:.1f} % of the scans "
-        "(x / y / theta).",
-    ]
+    if c is not None:
+        ins = c.get("inside_3sigma", {"x": np.nan, "y": np.nan, "theta": np.nan})
+        share = {s: n / max(c["scans"], 1) for s, n in c["status"].items()}
+        lines += [
+            "",
+            "## The real run's stand-in: maps/corridor.dxf (Table 6, Figs. 18, 19)",
+            "",
+            "The paper's real run (135 m, two corners, 41 doors, 14,838 scans) has no public data; the project's "
+            f"map of such a corridor ({c['map']}, layers {', '.join(c['map_layers'])}, {c['map_vectors']} map "
+            f"vectors) is driven along the path of maps/README.md ({c['path_m']:.0f} m, "
+            f"{c['scans_simulated']:,} scans, no objects outside the map). Proposed method: mean position error "
+            f"{c['mean_position_error_m'] * mm:.2f} mm, max {c['max_position_error_m'] * mm:.1f} mm, "
+            f"lost (>0.5 m) on {c['lost_share'] * 100:.1f} % of the scans; status "
+            + ", ".join(f"{s} {v * 100:.1f} %" for s, v in sorted(share.items()))
+            + f"; true error inside the 3-sigma bounds on {ins['x'] * 100:.1f} / {ins['y'] * 100:.1f} / "
+            f"{ins['theta'] * 100:.1f} % of the scans (x / y / theta).",
+        ]
     lines += [
         "",
         "The transfer time is the LMS200's 733-byte scan telegram at 500 kbaud (10 bits per byte); the paper "
@@ -480,7 +492,9 @@ def _main(args: argparse.Namespace, out: Path, quick: bool, core: int | None, t_
         print(f"bench: {msg}", file=sys.stderr, flush=True)
 
     ratios, detail, keep = _localization(quick, int(args.seed), log)
-    corridor, keep["corridor"] = _corridor(quick, int(args.seed), log)
+    corridor, corridor_keep = _corridor(quick, int(args.seed), log)
+    if corridor_keep is not None:
+        keep["corridor"] = corridor_keep
     log("table 2 (extraction timing)")
     runs2 = 100 if quick else 1000
     table2 = extraction_timing(runs=runs2, seed=int(args.seed))

@@ -35,7 +35,6 @@ __all__ = [
     "World",
     "clean_world",
     "cluttered_world",
-    "corridor_world",
     "load_world",
     "path_clearance_m",
     "world_by_name",
@@ -280,70 +279,23 @@ def cluttered_world() -> World:
     return World(_map("cluttered"), np.vstack(out), _PATH_XY.copy(), "cluttered")
 
 
-def corridor_world() -> World:
-    """A 135 m U-shaped corridor with two corners and 41 doors, like the paper's real run (Sec. 3.2).
-
-    Most doors are closed (an 8 cm recess, too shallow to give a scan vector across the corridor),
-    five are open (a 1 m deep niche): as in the paper, most scans see only the two parallel walls
-    (the singular case), so the uncertainty along the corridor grows between doors and corners.
-    A few people stand along the walls.
-    """
-    rng = np.random.default_rng(135)
-    half = 1.1
-    open_doors = {3, 12, 20, 29, 37}
-    count = 0
-
-    def doors(length: float, n: int) -> list[tuple[float, float, float]]:
-        nonlocal count
-        out = []
-        slots = np.linspace(2.0, length - 3.0, n)
-        for s in slots:
-            depth = 1.0 if count in open_doors else 0.08
-            out.append((float(s + rng.uniform(-0.4, 0.4)), _DOOR_W, depth))
-            count += 1
-        return out
-
-    walls = [
-        _wall((-1.0, -half), (50.0 + half, -half), doors(51.0 + half, 8)),
-        _wall((50.0 + half, -half), (50.0 + half, 35.0 + half), doors(35.0 + 2 * half, 5)),
-        _wall((50.0 + half, 35.0 + half), (-1.0, 35.0 + half), doors(51.0 + half, 8)),
-        _wall((-1.0, 35.0 + half), (-1.0, 35.0 - half)),
-        _wall((-1.0, 35.0 - half), (50.0 - half, 35.0 - half), doors(51.0 - half, 7)),
-        _wall((50.0 - half, 35.0 - half), (50.0 - half, half), doors(35.0 - 2 * half, 5)),
-        _wall((50.0 - half, half), (-1.0, half), doors(51.0 - half, 8)),
-        _wall((-1.0, half), (-1.0, -half)),
-    ]
-    vm = VectorMap.from_segments(
-        _closed([v for w in walls for v in w]),
-        layer_names=(LAYER_WALLS,),
-        meta={"source": "vecloc.sim.worlds:corridor", "units": "m", "doors": count},
-    )
-    people = [
-        circle_xy(12.0, -0.78, 0.25),
-        circle_xy(31.0, 0.78, 0.25),
-        circle_xy(50.78, 14.0, 0.25),
-        circle_xy(27.0, 35.78, 0.25),
-        rect_xy(8.0, 34.25, 1.0, 0.6),  # a cart
-    ]
-    path = np.array([(0.0, 0.0), (50.0, 0.0), (50.0, 35.0), (0.0, 35.0)])
-    return World(vm, np.vstack(people), path, "corridor")
-
-
 def world_by_name(name: str) -> World:
-    """``clean``, ``cluttered`` or ``corridor`` (built in code), or a path to a world DXF file."""
-    builtin = {"clean": clean_world, "cluttered": cluttered_world, "corridor": corridor_world}
+    """``clean`` or ``cluttered`` (built in code), or a path to a world DXF file."""
+    builtin = {"clean": clean_world, "cluttered": cluttered_world}
     if name in builtin:
         return builtin[name]()
     return load_world(name)
 
 
 # -- DXF ---------------------------------------------------------------------------------------------
-def load_world(path_dxf: str | os.PathLike[str], *, path_xy: np.ndarray | None = None) -> World:
-    """A world from a DXF file: layer ``WALLS`` = map, layers ``OBSTACLES*`` = objects absent from
-    the map, an optional polyline on layer ``PATH`` = the path (or ``path_xy`` given here).
+def load_world(
+    path_dxf: str | os.PathLike[str], *, path_xy: np.ndarray | None = None, map_layers: tuple[str, ...] = (LAYER_WALLS,)
+) -> World:
+    """A world from a DXF file: layer ``WALLS`` (or ``map_layers``) = map, layers ``OBSTACLES*`` =
+    objects absent from the map, an optional polyline on layer ``PATH`` = the path (or ``path_xy``).
 
     LINE entities, units metres; a LINE's start -> end is the map vector's direction. Polylines on
-    the obstacle layers are read as their segments.
+    the obstacle layers are read as their segments. The map is read by :func:`vecloc.dxf.read_dxf`.
     """
     import ezdxf
 
@@ -371,12 +323,12 @@ def load_world(path_dxf: str | os.PathLike[str], *, path_xy: np.ndarray | None =
             if e.closed:
                 pts = [*pts, pts[0]]
             segs = [[*a, *b] for a, b in itertools.pairwise(pts)]
-        if layer == LAYER_WALLS:
+        if layer in {m.upper() for m in map_layers}:
             walls += segs
         elif layer.startswith(LAYER_OBSTACLES):
             obstacles += segs
     if not walls:
-        raise MapError(f"world file {p} has no LINE entities on layer {LAYER_WALLS}")
+        raise MapError(f"world file {p} has no LINE entities on layer(s) {', '.join(map_layers)}")
     if path_xy is None:
         if len(path) < 2:
             raise MapError(f"world file {p} has no path (a polyline on layer {LAYER_PATH}); give one")
@@ -386,7 +338,7 @@ def load_world(path_dxf: str | os.PathLike[str], *, path_xy: np.ndarray | None =
     except ImportError:
         read_dxf = None
     if read_dxf is not None:
-        vm = read_dxf(p, layers=[LAYER_WALLS])
+        vm = read_dxf(p, layers=list(map_layers))
     else:
         vm = VectorMap.from_segments(
             np.asarray(walls), layer_names=(LAYER_WALLS,), meta={"source": str(p), "units": "m"}, drop_invalid=True
