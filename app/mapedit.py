@@ -650,6 +650,16 @@ class MapEditor:
         self._findings = None
         self._protect(vm)
 
+    def snapshot(self) -> tuple:
+        """Everything :meth:`restore` needs to go back to this moment (maps are shared, not copied)."""
+        return (self._map, self._selection, list(self._undo), list(self._redo))
+
+    def restore(self, snap: tuple) -> None:
+        """Back to a :meth:`snapshot`, e.g. when the host refused the edited map."""
+        self._map, self._selection, undo, redo = snap
+        self._undo[:], self._redo[:] = undo, redo
+        self._findings = None
+
     def select(self, index: int | None) -> int | None:
         self._selection = None if index is None else _index(self._map, index)
         return self._selection

@@ -310,9 +310,15 @@ class MapEditorPanel:
 
     def _edit(self, op: Callable[[], EditResult]) -> EditResult:
         self._sync()
+        snap = self.editor.snapshot()
         res = op()
         if res.changed:
-            self._set_map(self.editor.map, res.label)
+            try:
+                self._set_map(self.editor.map, res.label)
+            except Exception:
+                self.editor.restore(snap)  # the host refused the map (e.g. no vectors left): nothing happened
+                self._refresh()
+                raise
         self.mode = "select"
         self._draw_first = None
         text = res.label + (f": {res.detail}" if res.detail else "")

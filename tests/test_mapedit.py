@@ -637,6 +637,19 @@ def test_panel_save_refuses_the_source_until_confirmed_and_download_needs_a_brow
 
 def test_panel_refusals_are_notifications(panel):
     host = panel.host
+    original = host.vm
+
+    def refuse(vm, reason):
+        if len(vm) < 8:
+            raise MapError("the map has too few vectors")
+        host.vm = vm
+
+    panel._set_map = refuse
+    panel.editor.select(3)
+    assert not panel.run("delete")
+    assert host.notes[-1] == ("error", "the map has too few vectors")
+    assert panel.editor.map is original and panel.editor.selection == 3 and not panel.editor.can_undo
+    panel.editor.select(None)
     assert not panel.run("flip")
     assert host.notes[-1] == ("error", "no vector selected")
     assert not panel.run("split_at_click")
