@@ -38,6 +38,7 @@ import numpy as np
 from ezdxf import recover
 from ezdxf.lldxf.const import DXFError
 from ezdxf.lldxf.validator import is_valid_layer_name
+from ezdxf.math import Vec3
 
 from vecloc import mapclean
 from vecloc.errors import MapError
@@ -254,6 +255,45 @@ def _xy(vertices: Iterable) -> np.ndarray:
     return np.array([(v[0], v[1]) for v in vertices], np.float64).reshape(-1, 2)
 
 
+def _bulge_chain(xyb: np.ndarray, closed: bool, tol: float) -> np.ndarray:
+    """Vertices of a polyline with bulges (K, 3: x, y, bulge), each arc replaced by chords on it.
+
+    The bulge of vertex i is tan(theta / 4), theta the signed included angle of the arc to vertex
+    i + 1 (positive: counter-clockwise). A chord over an angle phi of radius r strays
+    r (1 - cos(phi / 2)) from the arc; phi is chosen so that this stays within ``tol``.
+    """
+    xy, bulge = xyb[:, 0:2], xyb[:, 2]
+    k = xy.shape[0]
+    if k < 2 or not np.any(np.abs(bulge[: k if closed else k - 1]) > 1e-12):
+        return xy.copy()
+    out = [xy[0]]
+    for i in range(k if closed else k - 1):
+        p, q, b = xy[i], xy[(i + 1) % k], bulge[i]
+        c = float(np.hypot(*(q - p)))
+        if abs(b) <= 1e-12 or c == 0.0:
+            out.append(q)
+            continue
+        theta = 4.0 * math.atan(b)
+        r = c / (2.0 * abs(math.sin(theta / 2.0)))
+        u = (q - p) / c
+        centre = 0.5 * (p + q) + np.array([-u[1], u[0]]) * (0.5 * c / math.tan(theta / 2.0))
+        a0 = math.atan2(p[1] - centre[1], p[0] - centre[0])
+        step = 2.0 * math.acos(max(-1.0, 1.0 - tol / r)) if tol < r else math.pi
+        n = max(1, math.ceil(abs(theta) / step))
+        a = a0 + theta * np.arange(1, n) / n
+        out.extend(centre + r * np.stack([np.cos(a), np.sin(a)], axis=1))
+        out.append(q)  # the vertex itself, exactly
+    return np.asarray(out, np.float64).reshape(-1, 2)
+
+
+def _to_wcs(e, xy_ocs: np.ndarray, elevation: float) -> np.ndarray:
+    """Polyline vertices from the entity's object coordinate system (OCS) to world XY."""
+    ocs = e.ocs()
+    if not ocs.transform:
+        return xy_ocs
+    return _xy(ocs.points_to_wcs(Vec3(x, y, elevation) for x, y in xy_ocs.tolist()))
+
+
 def _chords(e, kind: str, tol: float) -> tuple[np.ndarray, bool] | None:
     """Vertices (K, 2) in WCS and whether the chain is closed; None for an unsupported entity."""
     if kind == "LINE":
@@ -261,15 +301,18 @@ def _chords(e, kind: str, tol: float) -> tuple[np.ndarray, bool] | None:
         return np.array([[s.x, s.y], [t.x, t.y]]), False
     if kind == "LWPOLYLINE":
         closed = bool(e.closed)
-        if e.has_arc:  # bulges: flatten the arcs
-            pts = _xy(ezdxf.path.make_path(e).flattening(tol, segments=2))
-        else:
-            pts = _xy(e.vertices_in_wcs())
-        return pts, closed
+        xyb = np.array([(x, y, b) for x, y, b in e.get_points("xyb")], np.float64).reshape(-1, 3)
+        return _to_wcs(e, _bulge_chain(xyb, closed, tol), float(e.dxf.elevation)), closed
     if kind == "POLYLINE":
-        if not (e.is_2d_polyline or e.is_3d_polyline):
+        if e.is_3d_polyline:
+            return _xy(v.dxf.location for v in e.vertices), bool(e.is_closed)
+        if not e.is_2d_polyline:
             return None  # polygon and polyface meshes
-        return _xy(ezdxf.path.make_path(e).flattening(tol, segments=2)), bool(e.is_closed)
+        closed = bool(e.is_closed)
+        xyb = np.array(
+            [(v.dxf.location.x, v.dxf.location.y, v.dxf.get("bulge", 0.0)) for v in e.vertices], np.float64
+        ).reshape(-1, 3)
+        return _to_wcs(e, _bulge_chain(xyb, closed, tol), float(e.dxf.elevation.z)), closed
     if kind in ("ARC", "CIRCLE"):
         r = float(e.dxf.radius)
         if not math.isfinite(r) or r <= 0:
