@@ -150,6 +150,18 @@ class MapEditorPanel:
         self._click_cb = server.scene.on_click()(self._on_click)
         self._refresh()
 
+    def sync(self) -> bool:
+        """Call after the host changed the map itself (another file, another trial): the editor starts over on it.
+
+        Without this call the editor notices at its next click or button press.
+        """
+
+        def follow() -> None:
+            self._sync()
+            self._refresh()
+
+        return self._guarded(follow)()
+
     def close(self) -> None:
         """Remove the panel: its GUI folder, its scene nodes under /edit and its click callback."""
         with self._lock:
@@ -486,7 +498,7 @@ class MapEditorPanel:
     # -- drawing --------------------------------------------------------------------------------
     def _marker_m(self, vm: VectorMap) -> float:
         x0, y0, x1, y1 = vm.bbox_m
-        return float(np.clip(0.006 * math.hypot(x1 - x0, y1 - y0), 0.03, 1.0))
+        return float(np.clip(0.0015 * math.hypot(x1 - x0, y1 - y0), 0.02, 0.2))
 
     def _put(self, name: str, make: Callable[[], object] | None) -> None:
         """Replace the scene node ``name`` (under /edit) by ``make()``, or remove it when ``make`` is None."""

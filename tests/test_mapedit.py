@@ -587,6 +587,9 @@ def test_panel_draws_with_snapping_and_reorients_from_a_click(panel):
     panel.run("undo")
     host_flipped = me.flipped(host.vm, [0, 5])
     host.set_map(host_flipped, "outside")  # the host switched maps: the editor follows
+    assert panel.sync() and panel.editor.map is host_flipped and not panel.editor.can_undo
+    host.set_map(me.flipped(host_flipped, 6), "outside again")  # without sync(): at the next action
+    host_flipped = host.vm
     assert panel.run("reorient_from_click")
     panel.click((1.0, 1.0))
     assert ("info", "the map was changed outside the editor; edit history cleared") in host.notes
