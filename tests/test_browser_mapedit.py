@@ -172,7 +172,9 @@ def test_upload_click_flip_save(tmp_path):
                 _wait(lambda: panel.editor.selection is not None, 10, "a selection")
                 assert panel.editor.selection == wall
                 click_err_m = float(np.hypot(*(panel.last_click_xy - target[:2])))
-                assert click_err_m < 0.05, click_err_m
+                cam = client.camera
+                pixel_m = 2 * np.linalg.norm(cam.position - target) * math.tan(0.5 * cam.fov) / cam.image_height
+                assert click_err_m < 3 * pixel_m, (click_err_m, pixel_m)
 
                 # -- flip it, save it
                 page.get_by_role("button", name="Flip", exact=True).click(timeout=10_000)
@@ -202,5 +204,6 @@ def test_upload_click_flip_save(tmp_path):
     assert not page_errors, page_errors
     assert not [n for n in host.notes if n[2] == "error"], host.notes
     print(
-        f"browser map edit: {time.monotonic() - t0:.1f} s, click landed {click_err_m * 1000:.1f} mm from the wall point"
+        f"browser map edit: {time.monotonic() - t0:.1f} s; the click landed {click_err_m * 1000:.1f} mm "
+        f"({click_err_m / pixel_m:.2f} px of {pixel_m * 1000:.1f} mm) from the wall point"
     )
