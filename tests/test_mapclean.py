@@ -66,6 +66,23 @@ def test_furniture_in_a_room_of_lines_faces_outward():
     np.testing.assert_array_equal(res.segments_m[:4], walls)  # lines stay as drawn
 
 
+def test_rooms_side_by_side_each_with_furniture():
+    parts, loops = [], []
+    for k, (i, j) in enumerate((i, j) for i in range(3) for j in range(3)):  # a 3 x 3 block of offices
+        parts += [_rect(11 * i, 9 * j, 10, 8, ccw=False), _rect(11 * i + 2, 9 * j + 2, 1.6, 0.8, ccw=True)]
+        loops += [2 * k] * 4 + [2 * k + 1] * 4
+    res = mapclean.orient_outlines(np.vstack(parts), np.array(loops))
+    area = _areas(res)
+    assert (area[0::2] > 0).all() and (area[1::2] < 0).all()  # every room inward, every desk outward
+    assert res.report["rooms"] == 9 and res.report["obstacles"] == 9
+
+
+def test_two_empty_rooms_next_to_each_other_are_rooms():
+    seg = np.vstack([_rect(0, 0, 5, 4, ccw=False), _rect(5.2, 0, 5, 4, ccw=False)])
+    res = mapclean.orient_outlines(seg, np.repeat([0, 1], 4))
+    assert (_areas(res) > 0).all()
+
+
 def test_lone_outline_is_a_room():
     res = mapclean.orient_outlines(_rect(0, 0, 3, 2, ccw=False), np.zeros(4, int))
     assert _areas(res)[0] > 0

@@ -157,10 +157,10 @@ def _crosses_any(p_xy: np.ndarray, q_xy: np.ndarray, seg: np.ndarray) -> bool:
     return bool(np.any((np.abs(den) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)))
 
 
-def _ray_hits(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Distance along each unit ray (R, 2) from one origin to its first hit among segments [m], inf if none."""
+def _ray_distances(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """(R, M) distance along each unit ray (R, 2) from one origin to each segment it crosses [m], inf if none."""
     if seg.shape[0] == 0:
-        return np.full(dirs_xy.shape[0], np.inf)
+        return np.full((dirs_xy.shape[0], 0), np.inf)
     a = seg[:, 0:2] - origin_xy  # (M, 2)
     b = seg[:, 2:4] - seg[:, 0:2]
     dx, dy = dirs_xy[:, 0:1], dirs_xy[:, 1:2]  # (R, 1)
@@ -169,7 +169,7 @@ def _ray_hits(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg: np.ndarray) -> np
         s = (a[None, :, 0] * b[None, :, 1] - a[None, :, 1] * b[None, :, 0]) / denom  # along the ray
         u = (a[None, :, 0] * dy - a[None, :, 1] * dx) / denom  # along the segment
     ok = (np.abs(denom) > 1e-15) & (s > 0) & (u >= 0) & (u <= 1)
-    return np.where(ok, s, np.inf).min(axis=1)
+    return np.where(ok, s, np.inf)
 
 
 # -- candidate pairs (segments whose tolerance boxes overlap) ------------------------------------
@@ -444,10 +444,12 @@ def orient_outlines(
     """Turn each closed outline so that its free side is right: rooms inward, obstacles outward.
 
     Nesting decides (even-odd): an outline inside a room is an obstacle, an outline inside an
-    obstacle is a room (a courtyard, a hole). An outermost outline is a room, unless it stands in
-    space enclosed by other geometry (at least ``enclosure_share`` of ``enclosure_rays`` rays from
-    just outside it that leave it hit other vectors within ``enclosure_range_m``): then it is a pillar or a piece
-    of furniture in a room whose walls are drawn as lines. The winding (signed area) then says
+    obstacle is a room (a courtyard, a hole). An outermost outline is a room if other outlines lie
+    inside it or if it stands in the open; it is an obstacle (a pillar, a piece of furniture in a
+    room whose walls are drawn as lines) when other geometry surrounds it: at least
+    ``enclosure_share`` of ``enclosure_rays`` rays cast from inside it meet other vectors within
+    ``enclosure_range_m`` past its own edges. (An empty room outline among other geometry is taken
+    for an obstacle: seed points settle such cases, :func:`orient_from_seeds`.) The winding (signed area) then says
     whether the outline must be reversed: a room runs counter-clockwise, an obstacle clockwise.
     """
     seg = _as_segments(segments).copy()
@@ -460,7 +462,7 @@ def orient_outlines(
     loops_c[loops >= 0] = np.unique(loops[loops >= 0], return_inverse=True)[1].reshape(-1)
     n_loops = int(loops_c.max()) + 1
     area = loop_signed_areas(seg, loops_c, n_loops)
-    inside_pt, outside_pt = _loop_probes(seg, loops_c, n_loops, area)
+    inside_pt, _ = _loop_probes(seg, loops_c, n_loops, area)
     in_loop = loops_c >= 0
     lo = np.full((n_loops, 2), np.inf)
     hi = np.full((n_loops, 2), -np.inf)
@@ -490,22 +492,26 @@ def orient_outlines(
         closer = inside[abs_area[b] < parent_area[inside]]
         parent[closer] = b
         parent_area[closer] = abs_area[b]
-    # kind of the outermost outlines: room unless enclosed by other geometry
+    # kind of the outermost outlines: a room if it holds other outlines or stands in the open,
+    # an obstacle if other geometry surrounds it (rays from inside it, past its own edges)
+    has_child = np.bincount(parent[parent >= 0], minlength=n_loops) > 0
     is_room = np.zeros(n_loops, bool)
     angles = np.arange(enclosure_rays) * (2 * np.pi / enclosure_rays)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     index = build_grid_index(seg[:, 0:2], seg[:, 2:4])
     for a in np.flatnonzero(depth == 0):
-        box = np.r_[lo[a] - enclosure_range_m, hi[a] + enclosure_range_m]
-        near = index.query_box(box)
+        if has_child[a]:
+            is_room[a] = True
+            continue
+        near = index.query_box(np.r_[lo[a] - enclosure_range_m, hi[a] + enclosure_range_m])
         own = near[loops_c[near] == a]
         other = near[loops_c[near] != a]
-        d_self = _ray_hits(outside_pt[a], dirs, seg[own])
-        d_other = _ray_hits(outside_pt[a], dirs, seg[other])
-        outward = outside_pt[a] - inside_pt[a]
-        away = dirs @ outward > 1e-9 * np.linalg.norm(outward)  # rays leaving the edge, not back into the outline
-        hits = np.count_nonzero(away & (d_other < d_self) & (d_other <= enclosure_range_m))
-        is_room[a] = hits < enclosure_share * max(1, np.count_nonzero(away))
+        d_own = _ray_distances(inside_pt[a], dirs, seg[own])
+        d_exit = np.where(np.isfinite(d_own), d_own, 0.0).max(axis=1, initial=0.0)  # last crossing of its edges
+        d_other = _ray_distances(inside_pt[a], dirs, seg[other])
+        beyond = (d_other > d_exit[:, None]) & (d_other <= d_exit[:, None] + enclosure_range_m)
+        hits = np.count_nonzero(beyond.any(axis=1))
+        is_room[a] = hits < enclosure_share * enclosure_rays
     # nested outlines alternate between room and obstacle (parents are larger: go by depth)
     for a in np.argsort(depth, kind="stable"):
         if depth[a] > 0:
