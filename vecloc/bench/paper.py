@@ -68,7 +68,7 @@ def method_metrics(poses: np.ndarray, covs: np.ndarray | None, truth: np.ndarray
 
 def _average(rows: list[dict]) -> dict:
     """Mean over seeds of the mean-type figures, max of the maxima."""
-    out = {"runs": len(rows)}
+    out = {"runs": len(rows), "per_seed_mean_position_error_m": [r["mean_position_error_m"] for r in rows]}
     for k in ("mean_position_error_m", "median_position_error_m", "mean_heading_error_deg", "lost_share"):
         out[k] = float(np.mean([r[k] for r in rows]))
     out["max_position_error_m"] = float(max(r["max_position_error_m"] for r in rows))
@@ -94,7 +94,12 @@ def _machine() -> dict:
                 break
     except OSError:
         pass
+    try:
+        load = [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        load = []
     return {
+        "load_average_1_5_15min": load,
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": platform.python_version(),
@@ -354,7 +359,9 @@ def _report(res: dict, figures: list[str]) -> str:
         f"# vecloc bench {res['mode']}: the paper's experiments",
         "",
         f"Machine: {res['machine']['cpu']} ({res['machine']['cores']} cores, {res['machine']['system']}, "
-        f"Python {res['machine']['python']}, numpy {res['machine']['numpy']}); timings on one core. "
+        f"Python {res['machine']['python']}, numpy {res['machine']['numpy']}); timings on one core; "
+        f"load average at the start {res['machine']['load_average_1_5_15min']} (1, 5, 15 min) on this shared "
+        "machine. "
         f"Commit {res['commit']}. Wall time {res['wall_time_s']:.0f} s. Seeds {res['seeds']}.",
         "",
         "Simulation (paper Sec. 3.1): SICK LMS200, 180 deg at 0.5 deg (361 beams), 8 m mode, 1 cm range noise, "
@@ -377,9 +384,9 @@ def _report(res: dict, figures: list[str]) -> str:
         "",
         "## Table 5: position error",
         "",
-        "| world | method | mean [mm] | median [mm] | max [mm] | mean heading [deg] | lost (>0.5 m) | "
-        "inside 3 sigma x / y / theta | median time [ms] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| world | method | mean [mm] | per seed [mm] | median [mm] | max [mm] | mean heading [deg] | "
+        "lost (>0.5 m) | inside 3 sigma x / y / theta | median time [ms] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for w in ("clean", "cluttered"):
         for m in METHODS:
@@ -387,7 +394,9 @@ def _report(res: dict, figures: list[str]) -> str:
             ins = d.get("inside_3sigma")
             ins_s = f"{ins['x'] * 100:.1f} / {ins['y'] * 100:.1f} / {ins['theta'] * 100:.1f} %" if ins else "-"
             lines.append(
-                f"| {w} | {m} | {d['mean_position_error_m'] * mm:.2f} | {d['median_position_error_m'] * mm:.2f} | "
+                f"| {w} | {m} | {d['mean_position_error_m'] * mm:.2f} | "
+                + " / ".join(f"{v * mm:.1f}" for v in d["per_seed_mean_position_error_m"])
+                + f" | {d['median_position_error_m'] * mm:.2f} | "
                 f"{d['max_position_error_m'] * mm:.1f} | {d['mean_heading_error_deg']:.3f} | "
                 f"{d['lost_share'] * 100:.1f} % | {ins_s} | {d['median_time_ms']:.2f} |"
             )
