@@ -268,3 +268,9 @@ def test_grid_index_queries_equal_brute_force():
         box = np.r_[c - half, c + half]
         want = np.flatnonzero((hi[:, 0] >= box[0]) & (lo[:, 0] <= box[2]) & (hi[:, 1] >= box[1]) & (lo[:, 1] <= box[3]))
         np.testing.assert_array_equal(index.query_box(box), want)
+
+
+def test_pieces_merged_on_two_layers_into_the_same_vector_are_deduplicated():
+    seg = np.array([[0, 0, 1, 0], [1, 0, 2, 0], [0, 0, 0.5, 0], [0.5, 0, 2, 0]], float)
+    res = mapclean.clean_segments(seg, np.array([0, 0, 1, 1]))
+    assert res.segments_m.shape == (1, 4) and res.report.duplicates == 1

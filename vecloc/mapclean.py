@@ -405,6 +405,9 @@ def clean_segments(segments, layer_ids=None, params: CleanParams | None = None) 
             if merged == 0:
                 break
     merged_removed = n_before_merge - seg.shape[0]
+    keep = drop_duplicates(seg, params.dist_tol_m)  # merged vectors of two layers may now coincide
+    n_dup += int((~keep).sum())
+    seg, ids = seg[keep], ids[keep]
     split_added = 0
     if params.split_intersections:
         seg, ids, split_added = split_at_intersections(seg, ids, params.dist_tol_m)
