@@ -8,6 +8,7 @@ project's JSON format or from DXF (:mod:`vecloc.dxf`), see :func:`load_map`.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -210,6 +211,11 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
     vm = VectorMap.from_json_dict(data, drop_invalid=True)
     if len(vm) == 0:
         raise MapError(f"map file {p} holds no valid vectors")
+    dropped = vm.meta.get("dropped") or []
+    if dropped:
+        logging.getLogger(__name__).warning(
+            "%s: %d invalid vector(s) skipped (first: %s)", p, len(dropped), "; ".join(dropped[:3])
+        )
     vm.meta.setdefault("source", str(p))
     return vm
 
@@ -229,6 +235,10 @@ def save_map(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = F
         with os.fdopen(fd, "w") as fh:
             json.dump(vm.to_json_dict(), fh)
             fh.write("\n")
+        # mkstemp creates the file 0600; give it the mode a plain open() would
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
