@@ -150,6 +150,14 @@ def _parse_flaser(f: list[str]) -> Scan:
     )
 
 
+def _beam_angles(start: float, res: float, n: int) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):
+        angles = start + res * np.arange(n)
+    if not np.all(np.isfinite(angles)):
+        raise ValueError("beam angles overflow")
+    return angles
+
+
 def _relative(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
     """Pose b expressed in the frame of pose a."""
     c, s = math.cos(a[2]), math.sin(a[2])
@@ -174,7 +182,7 @@ def _parse_robotlaser(f: list[str]) -> Scan:
     offset = _relative(robot, laser)
     if math.hypot(offset[0], offset[1]) > 2.0:
         offset = (0.0, 0.0, 0.0)
-    angles = start + res * np.arange(n)
+    angles = _beam_angles(start, res, n)
     return Scan(
         _timestamp(f),
         angles,
@@ -193,7 +201,7 @@ def _parse_rawlaser(f: list[str]) -> Scan:
     ranges = _ranges(f, 9, n)
     if len(f) < 9 + n + 1 + 3:
         raise ValueError("timestamp fields missing")
-    return Scan(_timestamp(f), start + res * np.arange(n), ranges, max_range_m=max_range, meta={"type": f[0]})
+    return Scan(_timestamp(f), _beam_angles(start, res, n), ranges, max_range_m=max_range, meta={"type": f[0]})
 
 
 _PARSERS: dict[str, Callable[[list[str]], Scan | OdomRecord]] = {
