@@ -12,13 +12,13 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vecloc.errors import ParameterError
+from vecloc.atomic import AtomicFile
+from vecloc.errors import OutputError, ParameterError
 
 __all__ = [
     "EstimationParams",
@@ -231,12 +231,9 @@ def save_params(params: LocalizerParams, path: str | os.PathLike[str], *, overwr
     p = Path(path)
     if p.exists() and not overwrite:
         raise ParameterError(f"{p} exists; pass overwrite=True to replace it")
-    fd, tmp = tempfile.mkstemp(dir=p.parent or ".", prefix=f".{p.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(params.to_dict(), fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with AtomicFile(p, overwrite=True) as out:
+            json.dump(params.to_dict(), out.fh, indent=2)
+            out.fh.write("\n")
+    except OutputError as err:
+        raise ParameterError(str(err)) from err

@@ -10,14 +10,14 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from vecloc.errors import MapError
+from vecloc.atomic import AtomicFile
+from vecloc.errors import MapError, OutputError
 from vecloc.spatial import GridIndex, build_grid_index
 
 __all__ = ["MAP_FORMAT", "MapProblem", "VectorMap", "load_map", "save_map"]
@@ -230,16 +230,9 @@ def save_map(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = F
 
         write_dxf(vm, p, overwrite=overwrite)
         return
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(vm.to_json_dict(), fh)
-            fh.write("\n")
-        # mkstemp creates the file 0600; give it the mode a plain open() would
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with AtomicFile(p, overwrite=overwrite) as out:
+            json.dump(vm.to_json_dict(), out.fh)
+            out.fh.write("\n")
+    except OutputError as err:
+        raise MapError(str(err)) from err

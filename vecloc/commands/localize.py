@@ -6,15 +6,14 @@ import argparse
 import csv
 import logging
 import math
-import os
 import sys
-import tempfile
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from vecloc.errors import LogError, OutputError, ParameterError
+from vecloc.atomic import AtomicFile
+from vecloc.errors import LogError, ParameterError
 from vecloc.geometry import yaw_to_quaternion
 from vecloc.localizer import Localizer
 from vecloc.logs import read_scans
@@ -69,28 +68,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _AtomicText:
-    """A text file written under a temporary name and renamed over ``path`` only on success."""
-
-    def __init__(self, path: Path, force: bool) -> None:
-        if path.exists() and not force:
-            raise OutputError(f"{path} exists; pass --force to overwrite it")
-        parent = path.parent if str(path.parent) else Path(".")
-        if not parent.is_dir():
-            raise OutputError(f"output folder {parent} does not exist")
-        self.path = path
-        fd, self.tmp = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=".part")
-        self.fh = os.fdopen(fd, "w", newline="")
-
-    def commit(self) -> None:
-        self.fh.close()
-        os.replace(self.tmp, self.path)
-
-    def abort(self) -> None:
-        self.fh.close()
-        Path(self.tmp).unlink(missing_ok=True)
-
-
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else LocalizerParams()
     options = {"layers": args.layers} if args.layers else {}
@@ -104,9 +81,9 @@ def run(args: argparse.Namespace) -> int:
         if first is None:
             raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA")
         init = first
-    outputs = [_AtomicText(args.out, args.force)]
+    outputs = [AtomicFile(args.out, overwrite=args.force)]
     if args.tum:
-        outputs.append(_AtomicText(args.tum, args.force))
+        outputs.append(AtomicFile(args.tum, overwrite=args.force))
     counts: Counter[str] = Counter()
     times = []
     try:
