@@ -143,39 +143,58 @@ class SceneView:
         self.scene = server.scene
         self.visible = {k: v for k, (_, v) in LAYERS.items()}
         self._nodes: dict[str, list] = {k: [] for k in LAYERS}
+        self._handles: dict[str, object] = {}
         self._traj = {k: _Traj() for k in ("estimated", "odometry", "truth")}
         self.map_bbox = (-1.0, -1.0, 1.0, 1.0)
         self.scene.set_up_direction("+z")
 
     # -- helpers -----------------------------------------------------------------------------------
     def _segments(self, layer: str, name: str, seg_xy, color, thickness_px: float = 2.0) -> None:
-        """Set node ``name`` of ``layer`` to these 2-D segments (hidden when there are none)."""
-        seg = _to3(seg_xy, _Z[layer])
-        if seg.shape[0] == 0:
-            seg = np.zeros((1, 2, 3), np.float32)
-            visible = False
-        else:
-            visible = self.visible[layer]
-        h = self.scene.add_line_segments(
-            name, seg, np.asarray(color, np.uint8), thickness=thickness_px, thickness_units="screen", visible=visible
-        )
-        self._remember(layer, h)
+        """Set node ``name`` of ``layer`` to these 2-D segments (hidden when there are none).
 
-    def _remember(self, layer: str, handle) -> None:
-        nodes = self._nodes[layer]
-        for i, old in enumerate(nodes):
-            if old.name == handle.name:
-                nodes[i] = handle
-                return
-        nodes.append(handle)
+        ``color`` is one RGB or one per segment (K, 3). A node that exists is updated in place (its
+        points and colours only, and only when they changed): re-creating nodes costs far more.
+        """
+        seg = _to3(seg_xy, _Z[layer])
+        n = seg.shape[0]
+        visible = self.visible[layer] and n > 0
+        if n == 0:
+            seg = np.zeros((1, 2, 3), np.float32)
+        col = np.asarray(color, np.uint8)
+        if col.ndim == 1 or n == 0:
+            colors = np.broadcast_to(col.reshape(-1, 3)[:1].reshape(1, 1, 3), (seg.shape[0], 2, 3))
+        else:
+            colors = np.repeat(col[:, None, :], 2, axis=1)
+        colors = np.ascontiguousarray(colors, np.uint8)
+        h = self._handles.get(name)
+        if h is None:
+            h = self.scene.add_line_segments(
+                name, seg, colors, thickness=thickness_px, thickness_units="screen", visible=visible
+            )
+            self._handles[name] = h
+            self._nodes[layer].append(h)
+            return
+        if h.points.shape != seg.shape or not np.array_equal(h.points, seg):
+            h.points = seg
+        if h.colors.shape != colors.shape or not np.array_equal(h.colors, colors):
+            h.colors = colors
+        if h.visible != visible:
+            h.visible = visible
 
     def set_visible(self, layer: str, visible: bool) -> None:
         self.visible[layer] = bool(visible)
         for h in self._nodes[layer]:
-            h.visible = bool(visible)
+            # an empty node stays hidden (it holds one placeholder segment)
+            h.visible = bool(visible) and not self._empty(h)
+
+    @staticmethod
+    def _empty(h) -> bool:
+        pts = getattr(h, "points", None)
+        return pts is not None and pts.shape[0] == 1 and not np.any(pts[..., :2])
 
     def clear_layer(self, layer: str) -> None:
         for h in self._nodes[layer]:
+            self._handles.pop(h.name, None)
             h.remove()
         self._nodes[layer] = []
 
@@ -228,21 +247,29 @@ class SceneView:
         p3 = np.zeros((max(len(pts), 1), 3), np.float32)
         p3[: len(pts), :2] = pts
         p3[:, 2] = _Z["points"]
-        h = self.scene.add_point_cloud(
-            "/scan/points",
-            p3,
-            np.asarray(COLORS["points"], np.uint8),
-            point_size=0.05,
-            point_shape="circle",
-            precision="float32",
-            visible=self.visible["points"] and len(pts) > 0,
-        )
-        self._remember("points", h)
+        h = self._handles.get("/scan/points")
+        visible = self.visible["points"] and len(pts) > 0
+        if h is None:
+            h = self.scene.add_point_cloud(
+                "/scan/points",
+                p3,
+                np.asarray(COLORS["points"], np.uint8),
+                point_size=0.05,
+                point_shape="circle",
+                precision="float32",
+                visible=visible,
+            )
+            self._handles["/scan/points"] = h
+            self._nodes["points"].append(h)
+        else:
+            h.points = p3
+            if h.visible != visible:
+                h.visible = visible
         matched = np.zeros(len(vec), bool)
         matched[res.matches.scan_index] = True
         seg = np.stack([vec.start_xy, vec.end_xy], axis=1)
-        self._segments("vectors", "/scan/vectors/matched", seg[matched], COLORS["vector_matched"], 4.0)
-        self._segments("vectors", "/scan/vectors/unmatched", seg[~matched], COLORS["vector_unmatched"], 4.0)
+        colors = np.where(matched[:, None], COLORS["vector_matched"], COLORS["vector_unmatched"])
+        self._segments("vectors", "/scan/vectors", seg, colors, 4.0)
         self._segments("matches", "/scan/matches/lines", match_lines_xy(vec, res.matches, vm), COLORS["matches"], 1.5)
         mi = np.unique(res.matches.map_index)
         self._segments(
@@ -255,10 +282,13 @@ class SceneView:
         x0, y0, x1, y1 = (float(v) for v in res.candidate_box)
         box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
         self._segments("candidate", "/scan/candidate", _polyline_segments(box, closed=True), COLORS["candidate"], 1.5)
-        self._segments("robot", "/robot/estimate", _robot_outline(pose), COLORS["robot"], 3.0)
-        self._segments("robot", "/robot/predicted", _robot_outline(res.predicted_pose), COLORS["predicted"], 1.5)
-        truth = _robot_outline(frame.truth_xyt) if frame.truth_xyt is not None else np.zeros((0, 2, 2))
-        self._segments("robot", "/robot/truth", truth, COLORS["truth_pose"], 1.5)
+        parts = [(_robot_outline(res.predicted_pose), COLORS["predicted"])]
+        if frame.truth_xyt is not None:
+            parts.append((_robot_outline(frame.truth_xyt), COLORS["truth_pose"]))
+        parts.append((_robot_outline(pose), COLORS["robot"]))  # last: drawn on top
+        robot = np.concatenate([p for p, _ in parts])
+        robot_colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in parts])
+        self._segments("robot", "/robot", robot, robot_colors, 2.5)
         self._segments("ellipse", "/pose/ellipse", self._pose_ellipse(res), COLORS["ellipse"], 2.0)
         if self.visible["endpoint_ellipses"] or self._nodes["endpoint_ellipses"]:
             self._segments(

@@ -73,7 +73,8 @@ class Dashboard:
         self.server.gui.configure_theme(control_layout="collapsible", control_width="large", show_share_button=False)
         self.server.gui.set_panel_label("vecloc")
         params = LocalizerParams()
-        self.state = AppState(VectorMap.from_segments(np.array([[0.0, 0.0, 1.0, 0.0]])), params)
+        # a re-run starts once a slider has rested, so it never competes with a drag for the interpreter
+        self.state = AppState(VectorMap.from_segments(np.array([[0.0, 0.0, 1.0, 0.0]])), params, rerun_delay_s=0.4)
         self.view = SceneView(self.server)
         self._draw_lock = threading.RLock()
         self._stop = threading.Event()
@@ -135,7 +136,7 @@ class Dashboard:
         gui = self.server.gui
         self.gui_status = gui.add_markdown("starting ...")
         self.gui_progress = gui.add_progress_bar(100.0, animated=False)
-        tabs = gui.add_tab_group()
+        self._tabs = tabs = gui.add_tab_group()
         with tabs.add_tab("Run"):
             self._build_playback()
             self._build_sources()
@@ -604,13 +605,14 @@ class Dashboard:
         except ImportError:
             return
         try:
-            self.map_editor = mapedit_gui.MapEditorPanel(
-                self.server,
-                get_map=lambda: self.state.map,
-                set_map=self.set_map,
-                notify=self.notify,
-                get_scan_result=lambda: self.state.frame.result if self.state.frame is not None else None,
-            )
+            with self._tabs.add_tab("Map editor"):
+                self.map_editor = mapedit_gui.MapEditorPanel(
+                    self.server,
+                    get_map=lambda: self.state.map,
+                    set_map=self.set_map,
+                    notify=self.notify,
+                    get_scan_result=lambda: self.state.frame.result if self.state.frame is not None else None,
+                )
         except Exception as err:  # the editor is optional; the dashboard runs without it
             log.exception("map editor failed to start")
             self.notify("Map editor", f"not available: {err}", "warning")

@@ -9,6 +9,7 @@ replaces it (counted as dropped). A slow consumer therefore never builds a backl
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import itertools
 import logging
@@ -228,8 +229,7 @@ class LiveSource:
         self._writer = None
         self.recorded = 0
         self.received = 0
-        self.rate_hz = 0.0
-        self._last_t: float | None = None
+        self.rate_hz = 0.0  # arrivals over the last 2 s
 
     @property
     def running(self) -> bool:
@@ -247,16 +247,17 @@ class LiveSource:
         return self
 
     def _run(self) -> None:
+        arrivals: collections.deque[float] = collections.deque()
         try:
             for scan in self._open():
                 if self._stop.is_set():
                     break
                 now = time.monotonic()
-                if self._last_t is not None and now > self._last_t:
-                    self.rate_hz = (
-                        0.9 * self.rate_hz + 0.1 / (now - self._last_t) if self.rate_hz else 1 / (now - self._last_t)
-                    )
-                self._last_t = now
+                arrivals.append(now)
+                while now - arrivals[0] > 2.0:
+                    arrivals.popleft()
+                if len(arrivals) > 1 and now > arrivals[0]:
+                    self.rate_hz = (len(arrivals) - 1) / (now - arrivals[0])
                 self.received += 1
                 with self._rec_lock:
                     if self._writer is not None:

@@ -95,6 +95,13 @@ class Track:
         self.timings_s[k] = [res.timings_s.get(key, np.nan) for key in TIMING_KEYS]
         self.version[k] = version
 
+    def copy_row(self, src: Track, k: int) -> None:
+        """Row k of ``src`` into this track."""
+        self.n = max(self.n, k + 1)
+        for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status", "timings_s"):
+            getattr(self, name)[k] = getattr(src, name)[k]
+        self.version[k] = src.version[k]
+
     def computed(self) -> np.ndarray:
         """Mask (n,) of rows computed at least once."""
         return self.version[: self.n] >= 0
@@ -126,7 +133,8 @@ class AppState:
         clock: Callable[[], float] = time.monotonic,
         auto_rerun: bool = True,
         loop: bool = True,
-        tick_budget_s: float = 0.02,
+        tick_budget_s: float = 0.025,
+        rerun_delay_s: float = 0.0,
     ) -> None:
         self._lock = threading.RLock()
         self.clock = clock
@@ -136,6 +144,8 @@ class AppState:
         self.auto_rerun = auto_rerun
         self.loop = loop
         self.tick_budget_s = tick_budget_s
+        self.rerun_delay_s = rerun_delay_s
+        self._rerun_due: float | None = None
         self.replay: Replay | None = None
         self.live: LiveSource | None = None
         self.track = Track()
@@ -273,9 +283,13 @@ class AppState:
 
     def _changed(self) -> Frame | None:
         self.version += 1
+        self.cancel_rerun()
         frame = self._reprocess_current()
         if self.auto_rerun and self.replay is not None and self.live is None:
-            self.start_rerun()
+            if self.rerun_delay_s > 0:  # wait until the slider rests: no re-run competes with a drag
+                self._rerun_due = time.monotonic() + self.rerun_delay_s
+            else:
+                self.start_rerun()
         return frame
 
     def _reprocess_current(self) -> Frame | None:
@@ -327,9 +341,12 @@ class AppState:
         With ``budget_s`` the computation stops early; the frame is then the last row done."""
         assert self.replay is not None
         tr, v = self.track, self.version
+        bg = self._bg_track if self.rerunning else None
         t0 = time.perf_counter()
         res, j = None, self.index
         for j in range(self.index + 1, k + 1):
+            if tr.version[j] != v and bg is not None and bg.version[j] == v:
+                tr.copy_row(bg, j)  # the re-run got there first: take its row
             if tr.version[j] == v and j < k:
                 res = None
                 continue
@@ -395,6 +412,10 @@ class AppState:
         computation instead of running away). Live: the newest scan is processed, older ones
         that arrived meanwhile were dropped by the slot (waits up to ``wait_s`` for one).
         """
+        if self._rerun_due is not None and time.monotonic() >= self._rerun_due:
+            self._rerun_due = None
+            if self.auto_rerun:
+                self.start_rerun()
         if self.live is not None:
             return self._tick_live(wait_s)
         with self._lock:
@@ -475,6 +496,7 @@ class AppState:
     def cancel_rerun(self) -> None:
         """Stop a running re-run (it notices within one scan; never joined here: it may wait for our lock)."""
         self._bg_cancel.set()
+        self._rerun_due = None
         self._bg_thread = None
         self._bg_track = None
         self.rerun_progress = 1.0

@@ -1,0 +1,200 @@
+"""``vecloc serve --measure``: the dashboard's figures, measured on a running server, printed.
+
+- parameter change -> new scene sent [ms] (server side: from the moment the change is applied to
+  the flush of the redrawn scan; the GUI shows the same figure for every real change);
+- replay speed: scans processed per second and the measured speed factor at 10x and 100x;
+- live: a source at the LMS200's 37.5 scans/s (a paced generator, and the LMS200 emulator on a
+  pty through the driver when it is installed): received, processed, dropped stale, backlog.
+
+A headless browser is connected when ``/usr/bin/chromium`` and Playwright are there, so the scene
+really goes out on a websocket. Figures are printed, never asserted (speed is not a test).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app import sources
+from app.server import Dashboard, DashboardConfig
+
+__all__ = ["free_port", "measure"]
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def _browser(url: str):
+    """A headless page on ``url`` (or nothing when Chromium or Playwright is missing)."""
+    if not Path(CHROMIUM).exists():
+        yield None
+        return
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        yield None
+        return
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = b.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url)
+            page.wait_for_selector("canvas", timeout=30_000)
+            yield page
+        finally:
+            b.close()
+
+
+def _paced(scans, rate_hz: float, duration_s: float):
+    """Scans at ``rate_hz`` with fresh time stamps, for ``duration_s``."""
+    period = 1.0 / rate_hz
+    t0 = time.monotonic()
+    k = 0
+    while (now := time.monotonic()) - t0 < duration_s:
+        due = t0 + k * period
+        if due > now:
+            time.sleep(due - now)
+        s = scans[k % len(scans)]
+        yield dataclasses.replace(s, t=time.time())
+        k += 1
+
+
+def _live_figures(dash: Dashboard, src: sources.LiveSource, duration_s: float) -> dict:
+    backlog_max = 0
+    dash._open_live_source(src, init_pose=(0.0, 0.0, 0.0))
+    t_end = time.monotonic() + duration_s
+    while time.monotonic() < t_end and (src.running or not src.started):
+        backlog_max = max(backlog_max, src.slot.backlog)
+        time.sleep(0.002)
+    time.sleep(0.2)
+    st = dash.state.status()
+    out = {
+        "received": src.received,
+        "processed": dash.state.live_processed,
+        "dropped": src.slot.dropped,
+        "rate_hz": src.rate_hz,
+        "backlog_max": backlog_max,
+        "error": str(src.error) if src.error else "",
+        "status": st.get("status", "-"),
+    }
+    dash.state.close_live()
+    return out
+
+
+def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0) -> int:
+    port = free_port()
+    cfg = dataclasses.replace(cfg, host="127.0.0.1", port=port, paused=True)
+    dash = Dashboard(cfg)
+    dash.start()
+    try:
+        with _browser(f"http://127.0.0.1:{port}/") as page:
+            print(f"browser connected: {'yes' if page is not None else 'no (figures without a websocket client)'}")
+            st = dash.state
+            n = st.n_scans
+            print(f"source: {st.source_name}, {n} scans")
+            st.wait_rerun(120.0)
+            print(
+                f"background re-run of the whole replay: {st.rerun_seconds:.2f} s ({n / max(st.rerun_seconds, 1e-9):.0f} scans/s)"
+            )
+            # 1. parameter change -> scene sent
+            dash._show(st.seek(n // 3))
+            rng = np.random.default_rng(0)
+            changes = [
+                ("segmentation", "max_gap_m", lambda: float(rng.uniform(0.1, 0.5))),
+                ("segmentation", "min_points", lambda: int(rng.integers(4, 12))),
+                ("matching", "max_distance_m", lambda: float(rng.uniform(0.1, 0.5))),
+                ("matching", "odom_error_x_m", lambda: float(rng.uniform(0.1, 0.6))),
+            ]
+            dash.latencies_ms.clear()
+            for i in range(n_changes):
+                stage, name, draw = changes[i % len(changes)]
+                v = draw()
+                dash._apply_params(lambda stage=stage, name=name, v=v: st.set_param(stage, name, v))
+                time.sleep(0.01)
+            lat = np.array(dash.latencies_ms)
+            print(
+                f"param change -> scene sent: median {np.median(lat):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, "
+                f"max {lat.max():.2f} ms over {len(lat)} changes (auto re-run on)"
+            )
+            dash._apply_params(st.reset_params)
+            # 2. replay speed: first pass (the background run computes ahead of the playback), then
+            # on a computed run
+            rep = st.replay
+
+            def run_for(speed: float, seconds: float = 4.0) -> None:
+                st.set_speed(speed)
+                k0 = st.index
+                st.play()
+                t0 = time.monotonic()
+                time.sleep(seconds)
+                dt = time.monotonic() - t0
+                k1 = st.index
+                st.pause()
+                span = float(rep.scans[k1].t - rep.scans[k0].t)
+                print(
+                    f"  at {speed:g}x: {k1 - k0} scans in {dt:.2f} s = {(k1 - k0) / dt:.0f} scans/s, "
+                    f"speed factor {span / dt:.1f}x (shown: {st.replay_factor:.1f}x)"
+                )
+
+            st.auto_rerun = True
+            st.open_replay(rep, use_map=False, play=False)
+            print("replay, first pass (nothing computed yet; the background run starts with it):")
+            run_for(10.0)
+            st.wait_rerun(120.0)
+            st.auto_rerun = False
+            dash._show(st.seek(0))
+            print("replay of the computed run:")
+            for speed in (10.0, 100.0):
+                run_for(speed)
+            # 3. live at the LMS200's rate
+            scans = rep.scans[:2000]
+            src = sources.LiveSource("paced 37.5 Hz", lambda: _paced(scans, 37.5, live_s))
+            f = _live_figures(dash, src, live_s + 1.0)
+            print(
+                f"live, paced source at 37.5 scans/s for {live_s:g} s: received {f['received']} "
+                f"({f['rate_hz']:.1f}/s), processed {f['processed']}, stale dropped {f['dropped']}, "
+                f"max backlog {f['backlog_max']}"
+            )
+            try:
+                from vecloc.lms200.emulator import LMS200Emulator
+            except ImportError:
+                print("live, LMS200 emulator: not installed")
+            else:
+                emu = LMS200Emulator(baud=9600)
+                path = emu.start()
+                try:
+                    src = sources.lms200_scans(path, 500000)
+                    f = _live_figures(dash, src, live_s)
+                    print(
+                        f"live, LMS200 emulator through the driver at 500 kBd for {live_s:g} s: received {f['received']} "
+                        f"({f['rate_hz']:.1f}/s), processed {f['processed']}, stale dropped {f['dropped']}, "
+                        f"max backlog {f['backlog_max']}" + (f", error: {f['error']}" if f["error"] else "")
+                    )
+                finally:
+                    emu.stop()
+            if page is not None:
+                page.wait_for_timeout(200)
+    finally:
+        dash.stop()
+    return 0
