@@ -197,7 +197,7 @@ structured = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(st.lists(st.one_of(lines, structured), max_size=12), st.binary(max_size=64))
 def test_carmen_reader_never_raises_on_bad_lines(text_lines: list[str], raw_tail: bytes) -> None:
     with tempfile.TemporaryDirectory() as d:

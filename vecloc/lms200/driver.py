@@ -303,12 +303,17 @@ class LMS200:
             self._ser.flush()
             deadline = time.monotonic() + timeout_s
             nak = False
+            first = True  # the device's NAK is the first byte after a request; a 0x15 in noise is not one
             while time.monotonic() < deadline and not nak:
                 for ev, _t in self._read_events():
                     if ev.kind == "nak":
-                        self.stats.naks += 1
-                        nak = True
-                        break
+                        if first:
+                            self.stats.naks += 1
+                            nak = True
+                            break
+                        self.stats.junk_bytes += 1
+                        continue
+                    first = first and ev.kind == "ack"
                     tel = ev.telegram
                     if tel is None:
                         continue
