@@ -113,7 +113,7 @@ class MatchingParams(_Validated):
     odom_error_y_m: float = _p(0.3, "m", 0.0, 10.0, "delta_y^psi: odometry error bound along the robot's y", 0.01)
     odom_error_phi_rad: float = _p(0.1, "rad", 0.0, 1.5, "delta_phi^psi: odometry heading error bound", 0.005)
     max_angle_rad: float = _p(0.2, "rad", 0.0, 1.5, "direction gate between a scan vector and a map vector", 0.005)
-    max_distance_m: float = _p(0.3, "m", 0.001, 5.0, "gate on sqrt(dist^2(s, m)) of eq. 7 (both end points)", 0.005)
+    max_distance_m: float = _p(0.2, "m", 0.001, 5.0, "gate on sqrt(dist^2(s, m)) of eq. 7 (both end points)", 0.005)
     refine_distance_m: float = _p(
         0.08, "m", 0.0, 5.0, "second pass at the first estimate: tighter distance gate (0: one pass)", 0.005
     )
