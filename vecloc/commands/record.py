@@ -55,7 +55,7 @@ def _record(args: argparse.Namespace) -> int:
         raise DeviceError(f"--scans must be at least 1, got {args.scans}")
     fov, res = args.variant
     params = DriverParams(baud=args.baud, fov_deg=fov, resolution_deg=res)
-    odom = None
+    odom: UdpOdometry | SerialOdometry | None = None
     if args.odom_udp is not None:
         odom = UdpOdometry(args.odom_udp)
     elif args.odom_serial is not None:
