@@ -214,11 +214,15 @@ class SceneView:
             x0, y0, x1, y1 = vm.bbox_m
             self.map_bbox = (float(x0), float(y0), float(x1), float(y1))
 
-    def fit_camera(self, client: viser.ClientHandle | None = None) -> None:
-        """Look straight down on the whole map (one client, or the default for new ones)."""
+    def fit_camera(self, client: viser.ClientHandle | None = None, around_xy=None, span_m: float | None = None) -> None:
+        """Look straight down on the whole map, or on ``span_m`` around ``around_xy`` (one client,
+        or the default for new ones)."""
         x0, y0, x1, y1 = self.map_bbox
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         span = max(x1 - x0, y1 - y0, 2.0)
+        if around_xy is not None:
+            cx, cy = float(around_xy[0]), float(around_xy[1])
+            span = span_m or 16.0
         h = 0.62 * span / math.tan(math.radians(75.0) / 2)
         cams = [client.camera] if client is not None else [self.server.initial_camera]
         for cam in cams:
@@ -226,13 +230,15 @@ class SceneView:
                 cam.up_direction = (0.0, 0.0, 1.0)
             else:
                 cam.up = (0.0, 0.0, 1.0)
-            cam.position = (cx, cy - 1e-3 * h, h)  # position first: setting it moves look_at along
+            cam.position = (cx, cy - 0.02 * h, h)  # position first: setting it moves look_at along
             cam.look_at = (cx, cy, 0.0)
 
     def follow(self, client: viser.ClientHandle, pose) -> None:
-        """Keep the camera's height and offset, centred over the robot."""
+        """Keep the camera's height, looking down on the robot (north up)."""
         cam = client.camera
-        off = np.asarray(cam.position) - np.asarray(cam.look_at)
+        h = float(np.linalg.norm(np.asarray(cam.position) - np.asarray(cam.look_at)))
+        h = h if np.isfinite(h) and h > 1.0 else 20.0
+        off = np.array([0.0, -0.02 * h, h])
         target = np.array([float(pose[0]), float(pose[1]), 0.0])
         cam.position = target + off
         cam.look_at = target

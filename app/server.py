@@ -89,7 +89,7 @@ class Dashboard:
         self._plot_serial = -1
         self._traj_key: tuple = ()
         self._status_text = ""
-        self._follow = False
+        self._follow = True
         self._live_error_seen: BaseException | None = None
         self.map_editor = None
         self._build_gui()
@@ -157,7 +157,7 @@ class Dashboard:
                 "Speed", [_fmt_speed(s) for s in SPEEDS], initial_value=_fmt_speed(self.config.speed)
             )
             self.gui_loop = gui.add_checkbox("Loop", True)
-            self.gui_follow = gui.add_checkbox("Follow robot", False)
+            self.gui_follow = gui.add_checkbox("Follow robot", True, hint="keep the camera over the robot")
             self.gui_fit = gui.add_button("Fit view to map")
             self.gui_init_pose = gui.add_vector3("Initial pose (x m, y m, theta rad)", (0.0, 0.0, 0.0), step=0.01)
             self.gui_restart = gui.add_button("Restart from initial pose")
@@ -201,6 +201,8 @@ class Dashboard:
 
         @self.gui_fit.on_click
         def _(ev) -> None:
+            self.gui_follow.value = False
+            self._follow = False
             if ev.client is not None:
                 self.view.fit_camera(ev.client)
 
@@ -658,7 +660,11 @@ class Dashboard:
             self.notify("Live source stopped", str(live.error), "error")
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        self.view.fit_camera(client)
+        f = self.state.frame
+        if self._follow and f is not None:
+            self.view.fit_camera(client, around_xy=f.result.pose[:2], span_m=16.0)
+        else:
+            self.view.fit_camera(client)
 
     def export_current(self, name: str = "") -> Path:
         """Export the run on screen as a static page (issue 8)."""
