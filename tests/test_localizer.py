@@ -97,7 +97,8 @@ def test_corridor_with_a_door_is_fully_observed():
     vm = VectorMap.from_segments(segs)
     poses = _line((0, 1), (3, 1), 150)
     scans = _drive(segs, poses, noise=0.01, seed=2)
-    res = _run(vm, scans, (0.2, 1.0, 0.0))
+    # 0.2 m along the corridor off, and the prediction knows it is that uncertain there
+    res = _run(vm, scans, (0.2, 1.0, 0.0), init_cov=np.diag([0.2**2, 0.02**2, 0.01**2]))
     assert res[-1].status is Status.OK
     assert abs(res[-1].pose[0] - poses[-1][0]) < 0.02
     assert math.sqrt(res[-1].cov[0, 0]) < 0.05

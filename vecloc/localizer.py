@@ -135,15 +135,38 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     box = candidate_box(
         pose_pred, mp, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=min(fov), fov_max_rad=max(fov)
     )
-    cand = vm.index.query_box(box)
-    matches = match_at(vectors, pose_pred, vm, cand, mp.max_angle_rad, mp.max_distance_m)
+    view = vm.matching_view  # touching collinear map vectors merged (built once per map)
+    mm = view.merged
+    cand = mm.index.query_box(box)
+    matches = match_at(
+        vectors,
+        pose_pred,
+        mm,
+        cand,
+        mp.max_angle_rad,
+        mp.max_distance_m,
+        cov_xy=cov_pred[:2, :2],
+        gate_sigma=mp.gate_sigma,
+    )
     t2 = time.perf_counter()
 
     def result(status: Status, pose, cov, est, reason="") -> StepResult:
+        # report matches against the caller's map: the original piece nearest each scan vector
+        shown = matches
+        if mm is not vm and len(matches):
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            mid = 0.5 * (vectors.start_xy[matches.scan_index] + vectors.end_xy[matches.scan_index])
+            mid_map = mid @ np.array([[c, s], [-s, c]]) + pose[:2]
+            shown = Matches(
+                matches.scan_index,
+                view.original_index(matches.map_index, mid_map),
+                matches.distance2_m2,
+                matches.n_candidates,
+            )
         t3 = time.perf_counter()
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
-            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, matches, box, est, reason, timings
+            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings
         )
 
     if len(matches) < ep.min_matches:
@@ -151,18 +174,18 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     # Step 3: closed-form estimate; then a second matching pass at the estimate with a tighter
     # gate, and a last estimate without pairs whose residual is implausible
     w = _weights(vectors, ep.min_sigma_m)
-    est = estimate_pairs(pose_pred, vectors, w, matches.scan_index, vm, matches.map_index, ep)
+    est = estimate_pairs(pose_pred, vectors, w, matches.scan_index, mm, matches.map_index, ep)
     if est.ok and mp.refine_distance_m > 0:
-        refined = match_at(vectors, est.pose, vm, cand, mp.max_angle_rad, mp.refine_distance_m)
+        refined = match_at(vectors, est.pose, mm, cand, mp.max_angle_rad, mp.refine_distance_m)
         if len(refined) >= ep.min_matches:
-            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, vm, refined.map_index, ep)
+            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, mm, refined.map_index, ep)
             if est2.ok:
                 est, matches = est2, refined
     if est.ok:
         bad = est.residual_rms_m > ep.max_residual_m
         if bad.any() and (~bad).sum() >= ep.min_matches:
             kept = matches.subset(~bad)
-            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, vm, kept.map_index, ep)
+            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, mm, kept.map_index, ep)
             if est3.ok:
                 est, matches = est3, kept
     if not est.ok:

@@ -128,8 +128,14 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 
 @nb.njit(cache=True)
-def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, out_map, out_d2):
-    """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly."""
+def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, k2, out_map, out_d2):
+    """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly.
+
+    A pair is accepted when dist^2 (eq. 7) is under ``max_d2``, or under ``k2`` times its
+    expected value 2 n^T cov_xy n from the predicted position uncertainty across the map vector
+    (normal n): a robot whose position along a corridor has drifted still matches the next door
+    jamb, while the gate across walls stays as tight as the prediction is.
+    """
     n_s = s_start_r.shape[0]
     cos_gate = np.cos(max_angle)
     c = np.cos(pose[2])
@@ -145,7 +151,7 @@ def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max
         dx = s_end[i, 0] - s_start[i, 0]
         dy = s_end[i, 1] - s_start[i, 1]
         norm = np.sqrt(dx * dx + dy * dy)
-        best = max_d2
+        best = np.inf
         arg = -1
         if norm > 0.0:
             ux = dx / norm
@@ -155,12 +161,19 @@ def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max
                 # direction gate: |angle(s_i) - angle(m_j)| under the threshold (as a cosine)
                 if ux * m_dir[j, 0] + uy * m_dir[j, 1] < cos_gate:
                     continue
+                gate = max_d2
+                if k2 > 0.0:
+                    nx = -m_dir[j, 1]
+                    ny = m_dir[j, 0]
+                    var_n = nx * nx * cov_xy[0, 0] + 2.0 * nx * ny * cov_xy[0, 1] + ny * ny * cov_xy[1, 1]
+                    gate = max(gate, k2 * 2.0 * var_n)
+                limit = min(gate, best)
                 # eq. 7: both end points to the map segment
                 d2 = _point_seg_d2(s_start[i, 0], s_start[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
-                if d2 >= best:
+                if d2 >= limit:
                     continue
                 d2 += _point_seg_d2(s_end[i, 0], s_end[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
-                if d2 < best:
+                if d2 < limit:
                     best = d2
                     arg = j
         out_map[i] = arg
@@ -168,10 +181,18 @@ def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max
 
 
 _IDENTITY = np.zeros(3)
+_NO_COV = np.zeros((2, 2))
 
 
 def _run(
-    vectors: ScanVectors, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float, pose=_IDENTITY
+    vectors: ScanVectors,
+    vm: VectorMap,
+    cand: np.ndarray,
+    max_angle_rad: float,
+    max_distance_m: float,
+    pose=_IDENTITY,
+    cov_xy=_NO_COV,
+    gate_sigma: float = 0.0,
 ) -> Matches:
     k = len(vectors)
     out_map = np.empty(k, np.int64)
@@ -187,6 +208,8 @@ def _run(
             vm.unit_directions,
             max_angle_rad,
             max_distance_m**2,
+            np.asarray(cov_xy, np.float64),
+            gate_sigma**2,
             out_map,
             out_d2,
         )
@@ -209,10 +232,23 @@ def match_vectors(
 
 
 def match_at(
-    vectors: ScanVectors, pose_xyt, vm: VectorMap, cand: np.ndarray, max_angle_rad: float, max_distance_m: float
+    vectors: ScanVectors,
+    pose_xyt,
+    vm: VectorMap,
+    cand: np.ndarray,
+    max_angle_rad: float,
+    max_distance_m: float,
+    *,
+    cov_xy=None,
+    gate_sigma: float = 0.0,
 ) -> Matches:
-    """Match robot-frame scan vectors placed at ``pose_xyt`` against the candidate ids ``cand``."""
-    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt)
+    """Match robot-frame scan vectors placed at ``pose_xyt`` against the candidate ids ``cand``.
+
+    With ``cov_xy`` (the predicted position covariance, 2 x 2) and ``gate_sigma`` > 0 the distance
+    gate also widens to ``gate_sigma`` standard deviations across each map vector.
+    """
+    cov = _NO_COV if cov_xy is None else cov_xy
+    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt, cov, gate_sigma)
 
 
 def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingParams) -> Matches:

@@ -117,6 +117,15 @@ class MatchingParams(_Validated):
     refine_distance_m: float = _p(
         0.08, "m", 0.0, 5.0, "second pass at the first estimate: tighter distance gate (0: one pass)", 0.005
     )
+    gate_sigma: float = _p(
+        3.0,
+        "sigma",
+        0.0,
+        10.0,
+        "first pass: also accept pairs within this many predicted position std-devs across "
+        "the map vector (the along-corridor drift); 0: fixed gate only",
+        0.1,
+    )
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -127,6 +128,17 @@ class VectorMap:
         return build_grid_index(self.start_xy, self.end_xy)
 
     @cached_property
+    def matching_view(self) -> MatchingView:
+        """The map as the matcher sees it: collinear vectors that touch end to end (same direction,
+        on any layer, nothing else meeting at the joint) merged into one.
+
+        A wall drawn in pieces (a flush closed door, a glass section, a CAD line broken at a grid
+        line) would otherwise leave a long scan vector with no single map vector near both its end
+        points, which eq. 7 needs. ``origin`` maps every original vector to its merged vector.
+        """
+        return _matching_view(self)
+
+    @cached_property
     def bbox_m(self) -> tuple[float, float, float, float]:
         if len(self) == 0:
             return (0.0, 0.0, 0.0, 0.0)
@@ -193,6 +205,73 @@ class VectorMap:
         return cls.from_segments(
             seg, layer_ids=ids, layer_names=layers, meta=data.get("meta") or {}, drop_invalid=drop_invalid
         )
+
+
+@dataclass(frozen=True, eq=False)
+class MatchingView:
+    """``merged``: the map with touching collinear runs merged; ``origin[i]``: the merged vector
+    that holds original vector i (``members`` is the inverse, as lists)."""
+
+    source: VectorMap
+    merged: VectorMap
+    origin: np.ndarray
+    members: tuple[tuple[int, ...], ...]
+
+    def original_index(self, merged_index: np.ndarray, points_xy: np.ndarray) -> np.ndarray:
+        """For each merged vector id and a point near it (map frame), the original vector nearest the point."""
+        out = np.empty(len(merged_index), np.int64)
+        src = self.source
+        for k, (j, p) in enumerate(zip(merged_index.tolist(), np.asarray(points_xy, np.float64))):
+            group = self.members[j]
+            if len(group) == 1:
+                out[k] = group[0]
+                continue
+            g = np.asarray(group)
+            a = src.start_xy[g]
+            d = src.end_xy[g] - a
+            lam = np.clip(np.einsum("ij,ij->i", p - a, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+            out[k] = g[int(np.argmin(np.hypot(*(a + lam[:, None] * d - p).T)))]
+        return out
+
+
+def _matching_view(vm: VectorMap) -> MatchingView:
+    from vecloc.mapclean import merge_collinear
+
+    m = len(vm)
+    seg = vm.segments
+    if m == 0:
+        return MatchingView(vm, vm, np.zeros(0, np.int64), ())
+    merged_seg, _, n_in, _ = merge_collinear(seg, np.zeros(m, np.int32), 0.01, math.radians(1.0))
+    if n_in == 0:
+        view_map = vm
+        origin = np.arange(m, dtype=np.int64)
+    else:
+        view_map = VectorMap.from_segments(merged_seg, drop_invalid=True)
+        # every original lies on one merged vector: the candidate nearest its mid point, same direction
+        mids = 0.5 * (vm.start_xy + vm.end_xy)
+        origin = np.empty(m, np.int64)
+        u = view_map.unit_directions
+        for i in range(m):
+            cand = view_map.index.query_box(
+                np.array([mids[i, 0] - 0.02, mids[i, 1] - 0.02, mids[i, 0] + 0.02, mids[i, 1] + 0.02])
+            )
+            best, arg = np.inf, -1
+            for j in cand.tolist():
+                if u[j] @ vm.unit_directions[i] < 0.99:
+                    continue
+                a = view_map.start_xy[j]
+                d = view_map.end_xy[j] - a
+                lam = min(1.0, max(0.0, float((mids[i] - a) @ d / (d @ d))))
+                dist = float(np.hypot(*(a + lam * d - mids[i])))
+                if dist < best:
+                    best, arg = dist, j
+            origin[i] = arg
+        if (origin < 0).any():  # cannot happen for a merge of touching vectors; fall back safely
+            view_map, origin = vm, np.arange(m, dtype=np.int64)
+    members: list[list[int]] = [[] for _ in range(len(view_map))]
+    for i, j in enumerate(origin.tolist()):
+        members[j].append(i)
+    return MatchingView(vm, view_map, origin, tuple(tuple(g) for g in members))
 
 
 def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
