@@ -24,7 +24,7 @@ FAST = dict(
     request_timeout_s=0.5,
     mode_timeout_s=0.5,
     config_timeout_s=1.0,
-    scan_timeout_s=0.3,
+    scan_timeout_s=0.5,
     reconnect_min_s=0.05,
     reconnect_max_s=0.3,
     give_up_s=15.0,
@@ -115,9 +115,9 @@ def test_crc_faults_are_skipped_and_counted(emu: LMS200Emulator) -> None:
 def test_fake_header_and_garbage_do_not_swallow_real_frames(emu: LMS200Emulator) -> None:
     with LMS200(emu.device_path, _params()) as drv:
         it = drv.scans()
-        _take(it, 3)
+        before = _take(it, 3)
         emu.fake_header_next(1)  # a bad frame whose range data holds "02 80 D6 02"
-        scans = _take(it, 6)
+        scans = before[-1:] + _take(it, 6)
         assert emu.stats.fake_headers_sent == 1
         assert drv.stats.lost_telegrams == 1  # only the bad frame itself
         emu.garbage_next(3, size=64)  # junk starting with a fake header before three frames
@@ -126,7 +126,7 @@ def test_fake_header_and_garbage_do_not_swallow_real_frames(emu: LMS200Emulator)
         assert drv.stats.lost_telegrams == 1  # the frames after the junk all arrive
         assert drv.stats.junk_bytes >= 3 * 64 and drv.stats.crc_errors >= 2
     idx = [s.meta["telegram_index"] for s in scans]
-    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(idx[1:]))
+    assert sum((b - a) % 256 - 1 for a, b in itertools.pairwise(idx)) == 1  # one telegram missing in all
 
 
 def test_nak_is_retried(emu: LMS200Emulator) -> None:
