@@ -113,7 +113,13 @@ def open_log(path: str | os.PathLike[str], **options: Any) -> LogReader:
             raise LogError(f"log {p} is empty")
     for entry in _READERS:
         if entry.sniff(p, head):
-            return entry.factory(p, **options)
+            try:
+                return entry.factory(p, **options)
+            except TypeError as err:
+                if options and "unexpected keyword" in str(err):
+                    names = ", ".join(sorted(options))
+                    raise LogError(f"{p} is a {entry.name} log: option(s) {names} do not apply to it") from err
+                raise
     raise LogError(f"{p} is not a log format vecloc reads ({', '.join(e.name for e in _READERS)})")
 
 

@@ -19,6 +19,7 @@ __all__ = ["OdomRecord", "Scan", "scan_points_xy", "valid_beams"]
 FLAG_OK = 0
 FLAG_NO_RETURN = 1
 FLAG_DAZZLE = 2
+FLAG_FLOOR = 4  #: removed by the tilted-scanner correction (floor hit)
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,14 +38,26 @@ def _pin_one_core() -> None:
         pass
 
 
+#: the corridor trial of maps/README.md: 135 m, two corners, 41 doors (closed ones drawn flush), glass
+CORRIDOR_PATH = ((0.0, 0.0), (60.0, 0.0), (60.0, 30.0), (15.0, 30.0))
+
+
+def _world(name: str):
+    from vecloc.sim.worlds import clean_world, cluttered_world, load_world
+
+    if name == "corridor":
+        path = Path(__file__).resolve().parents[2] / "maps" / "corridor.dxf"
+        return load_world(path, path_xy=np.array(CORRIDOR_PATH), map_layers=("WALLS", "DOORS", "GLASS"))
+    return {"clean": clean_world, "cluttered": cluttered_world}[name]()
+
+
 def accuracy(
     world_name: str, *, seed: int = 1, max_scans: int | None = None, params: LocalizerParams | None = None
 ) -> dict:
     """Run the localizer through a simulated trial; error and consistency statistics."""
     from vecloc.sim.simulate import SimConfig, simulate_run
-    from vecloc.sim.worlds import clean_world, cluttered_world
 
-    world = {"clean": clean_world, "cluttered": cluttered_world}[world_name]()
+    world = _world(world_name)
     run = simulate_run(world, SimConfig(seed=seed), max_scans=max_scans)
     loc = Localizer(run.map, params or LocalizerParams(), init_pose=run.truth_xyt[0])
     err, sig, status, times, odo = [], [], [], [], []
@@ -261,24 +273,48 @@ def _commit() -> str:
         return "unknown"
 
 
+WORLDS = ("clean", "cluttered", "corridor")
+
+
+def _aggregate(runs: list[dict]) -> dict:
+    status: dict[str, int] = {}
+    for r in runs:
+        for k, v in r["status"].items():
+            status[k] = status.get(k, 0) + v
+    return {
+        "seeds": len(runs),
+        "scans": sum(r["scans"] for r in runs),
+        "obstacle_ratio": float(np.mean([r["obstacle_ratio"] for r in runs])),
+        "mean_position_error_m": float(np.mean([r["mean_position_error_m"] for r in runs])),
+        "worst_seed_mean_position_error_m": max(r["mean_position_error_m"] for r in runs),
+        "max_position_error_m": max(r["max_position_error_m"] for r in runs),
+        "mean_heading_error_deg": float(np.mean([r["mean_heading_error_deg"] for r in runs])),
+        "lost_scans": sum(r["lost_scans"] for r in runs),
+        "inside_3sigma": {a: min(r["inside_3sigma"][a] for r in runs) for a in ("x", "y", "theta")},
+        "status": status,
+    }
+
+
 def main(args: argparse.Namespace) -> int:
     _pin_one_core()
     res: dict = {"machine": _machine(), "commit": _commit()}
-    for world in ("clean", "cluttered"):
-        res[world] = accuracy(world, seed=args.seed, max_scans=args.scans)
+    seeds = [args.seed + k for k in range(3)]
+    for world in WORLDS:
+        runs = [accuracy(world, seed=s, max_scans=args.scans) for s in (seeds if world != "corridor" else seeds[:1])]
+        res[world] = {"per_seed": runs, **_aggregate(runs)}
     res["speed"] = pipeline_speed(seed=args.seed, n_scans=min(args.scans or 1500, 1500))
     res["table2_extraction"] = extraction_timing(runs=200 if args.scans else 1000)
     res["table3_matching"] = matching_timing(repeats=50 if args.scans else 200)
     print(f"machine: {res['machine']} (commit {res['commit']}, one core)")
-    for world in ("clean", "cluttered"):
+    for world in WORLDS:
         a = res[world]
         ins = a["inside_3sigma"]
         print(
-            f"{world:9s} obstacle ratio {a['obstacle_ratio'] * 100:5.2f} %  {a['scans']} scans  {a['path_m']:.1f} m  "
-            f"mean {a['mean_position_error_m'] * 1e3:.2f} mm  max {a['max_position_error_m'] * 1e3:.1f} mm  "
-            f"heading {a['mean_heading_error_deg']:.3f} deg  lost {a['lost_scans']}  "
-            f"inside 3 sigma x {ins['x'] * 100:.1f} % y {ins['y'] * 100:.1f} % theta {ins['theta'] * 100:.1f} %  "
-            f"status {a['status']}"
+            f"{world:9s} obstacle ratio {a['obstacle_ratio'] * 100:5.2f} %  {a['seeds']} seed(s), {a['scans']} scans  "
+            f"mean {a['mean_position_error_m'] * 1e3:.2f} mm (worst seed {a['worst_seed_mean_position_error_m'] * 1e3:.2f})  "
+            f"max {a['max_position_error_m'] * 1e3:.1f} mm  heading {a['mean_heading_error_deg']:.3f} deg  "
+            f"lost {a['lost_scans']}  inside 3 sigma x {ins['x'] * 100:.1f} % y {ins['y'] * 100:.1f} % "
+            f"theta {ins['theta'] * 100:.1f} %  status {a['status']}"
         )
     sp = res["speed"]
     big = next(k for k in sp if k.startswith("map_") and k != "map_200")

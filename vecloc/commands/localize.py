@@ -58,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--log", required=True, type=Path, help="CARMEN log (.clf/.log, plain or gzip), ROS bag, LMS200 capture"
     )
+    p.add_argument("--scan-topic", default=None, help="ROS bags: the sensor_msgs/LaserScan topic (default: found)")
+    p.add_argument("--odom-topic", default=None, help="ROS bags: the nav_msgs/Odometry topic (default: found)")
     p.add_argument(
         "--init", type=parse_pose, default=None, help="start pose X,Y,THETA; default: the first odometry pose"
     )
@@ -72,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else LocalizerParams()
     options = {"layers": args.layers} if args.layers else {}
     vm = load_map(args.map, **options)
-    scans, stats = read_scans(args.log)
+    log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
+    scans, stats = read_scans(args.log, **log_options)
     if stats.skipped:
         log.warning("%s: %s", args.log, stats.summary())
     init = args.init
