@@ -135,7 +135,9 @@ class EstimationParams(_Validated):
     min_matches: int = _p(2, "pairs", 1, 50, "fewest matched pairs for a correction", 1)
     min_sigma_m: float = _p(0.002, "m", 1e-5, 0.5, "floor of sigma_k in the weight N_k l_k / sigma_k", 0.0005)
     singular_ratio: float = _p(1e-4, "1", 0.0, 0.5, "C is singular when lambda_min / lambda_max is below this", 1e-5)
-    map_sigma_m: float = _p(0.01, "m", 0.0, 1.0, "std-dev of a map vector's position (P_m of eq. 29)", 0.001)
+    map_sigma_m: float = _p(
+        0.005, "m", 0.0, 1.0, "std-dev of a map vector's position (P_m of eq. 29): 5 mm for a surveyed CAD map", 0.001
+    )
     max_residual_m: float = _p(
         0.1, "m", 0.001, 5.0, "a pair whose RMS end-point residual exceeds this is dropped", 0.005
     )
