@@ -72,7 +72,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML)")
     e.add_argument("--out", required=True, help="output page, e.g. static/run.html (NAME.viser is written beside it)")
     e.add_argument("--init-pose", type=_pose, help="initial pose 'x,y,theta' (default: first odometry pose)")
-    e.add_argument("--every", type=int, default=1, help="record every n-th scan (default 1)")
+    e.add_argument(
+        "--every", type=int, default=None, help="record every n-th scan (default: 1, or enough for at most 3000 frames)"
+    )
     e.add_argument("--max-scans", type=int, help="use at most this many scans")
     e.add_argument("--force", action="store_true", help="overwrite existing outputs")
     e.set_defaults(func=_export)

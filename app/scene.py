@@ -138,8 +138,9 @@ class _Traj:
 class SceneView:
     """The dashboard's scene on one viser server (every connected browser sees it)."""
 
-    def __init__(self, server: viser.ViserServer) -> None:
+    def __init__(self, server: viser.ViserServer, *, chunk: int = _CHUNK) -> None:
         self.server = server
+        self.chunk = int(chunk)
         self.scene = server.scene
         self.visible = {k: v for k, (_, v) in LAYERS.items()}
         self._nodes: dict[str, list] = {k: [] for k in LAYERS}
@@ -331,7 +332,7 @@ class SceneView:
 
     # -- trajectories ------------------------------------------------------------------------------
     def draw_trajectory(self, layer: str, xy: np.ndarray, key: tuple = ()) -> None:
-        """A polyline that grows: committed chunks of ``_CHUNK`` points stay, only the head is re-sent.
+        """A polyline that grows: committed chunks of ``chunk`` points stay, only the head is re-sent.
 
         A different ``key`` (another run) or a shorter polyline redraws it from scratch.
         """
@@ -342,8 +343,8 @@ class SceneView:
             self._traj[layer] = st = _Traj(key=key)
         color = COLORS[layer]
         width = 2.5 if layer == "estimated" else 1.5
-        while len(xy) - st.drawn > _CHUNK:
-            a, b = st.drawn, st.drawn + _CHUNK
+        while len(xy) - st.drawn > self.chunk:
+            a, b = st.drawn, st.drawn + self.chunk
             self._segments(layer, f"/traj/{layer}/c{st.chunks}", _polyline_segments(xy[a : b + 1]), color, width)
             st.drawn, st.chunks = b, st.chunks + 1
         self._segments(layer, f"/traj/{layer}/head", _polyline_segments(xy[st.drawn :]), color, width)
