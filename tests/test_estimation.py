@@ -60,6 +60,11 @@ def _brute(rel, ms, me, w, p0, starts, singular=False):
     return full(best.x), 2 * best.cost, (nrm, rho)
 
 
+def _starts(true):
+    # independent starts: the true correction, and a grid over the rotation (eq. 9 is not convex in phi)
+    return [np.zeros(3), true, *(np.array([0.0, 0.0, phi]) for phi in np.linspace(-0.6, 0.6, 13))]
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 100_000), n=st.integers(2, 12))
 def test_closed_form_equals_brute_force(seed, n):
@@ -74,7 +79,7 @@ def test_closed_form_equals_brute_force(seed, n):
     if np.ptp(np.mod(ang, np.pi)) < 0.05:
         return
     assert est.ok and not est.singular
-    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, [np.zeros(3), true])
+    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, _starts(true))
     assert pose_cost(est.correction, rel, nrm, rho, w) <= fun * (1 + 1e-9) + 1e-15
     if n >= 3:  # with two pairs (4 residuals, 3 unknowns) the minimum can be too flat to pin to 1e-6
         np.testing.assert_allclose(est.correction, x, atol=1e-6)
@@ -89,7 +94,7 @@ def test_singular_case_equals_brute_force_across_the_vectors(seed, n):
     scan, cov, w, ms, me, rel = _pairs(rng, n, true, p0, noise=0.005, parallel=True)
     est = estimate_pose((*p0, 0.0), scan[:, 0], scan[:, 1], cov, cov, w, ms, me)
     assert est.ok and est.singular
-    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, [np.zeros(3), true], singular=True)
+    x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, _starts(true), singular=True)
     # same minimum cost, same rotation, same offset across the vectors
     assert pose_cost(est.correction, rel, nrm, rho, w) <= fun * (1 + 1e-6) + 1e-15
     assert est.correction[2] == pytest.approx(x[2], abs=1e-6)
