@@ -54,7 +54,15 @@ def parse_pose(text: str) -> tuple[float, float, float]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("localize", help="localize a robot through a log against a vector map")
     p.add_argument("--map", required=True, type=Path, help="vector map (.json, or .dxf)")
-    p.add_argument("--layers", nargs="+", default=None, help="DXF layers (names or patterns) that form the map")
+    p.add_argument(
+        "--layers",
+        nargs="+",
+        default=None,
+        help="DXF layers (names or glob patterns; spaces or commas) that form the map",
+    )
+    p.add_argument(
+        "--units", choices=("mm", "cm", "m", "in", "ft"), default=None, help="DXF drawing units (overrides $INSUNITS)"
+    )
     p.add_argument(
         "--log", required=True, type=Path, help="CARMEN log (.clf/.log, plain or gzip), ROS bag, LMS200 capture"
     )
@@ -72,7 +80,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else LocalizerParams()
-    options = {"layers": args.layers} if args.layers else {}
+    options: dict = {}
+    if args.layers:
+        options["layers"] = [name for item in args.layers for name in item.split(",") if name]
+    if args.units:
+        options["units"] = args.units
     vm = load_map(args.map, **options)
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
     scans, stats = read_scans(args.log, **log_options)
