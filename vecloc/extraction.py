@@ -104,6 +104,21 @@ def _line_from_sums(n, sx, sy, sxx, syy, sxy):
 
 
 @nb.njit(cache=True, inline="always")
+def _store(out, k, first, last, theta, rho, var, n, sx, sy, sxx, syy, sxy):
+    out[k, _FIRST] = first
+    out[k, _LAST] = last
+    out[k, _THETA] = theta
+    out[k, _RHO] = rho
+    out[k, _VAR] = var
+    out[k, _N] = n
+    out[k, _SX] = sx
+    out[k, _SY] = sy
+    out[k, _SXX] = sxx
+    out[k, _SYY] = syy
+    out[k, _SXY] = sxy
+
+
+@nb.njit(cache=True, inline="always")
 def _normal_from_sums(n, sx, sy, sxx, syy, sxy):
     """Unit normal (nx, ny) and offset rho of the line of eq. 31, without trigonometry.
 
@@ -192,17 +207,7 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
         t1 = -px[i] * s + py[i] * c
         t2 = -px[last] * s + py[last] * c
         if n >= min_points and abs(t2 - t1) >= min_len:
-            out[k, _FIRST] = i
-            out[k, _LAST] = last
-            out[k, _THETA] = theta
-            out[k, _RHO] = rho
-            out[k, _VAR] = var
-            out[k, _N] = n
-            out[k, _SX] = sx
-            out[k, _SY] = sy
-            out[k, _SXX] = sxx
-            out[k, _SYY] = syy
-            out[k, _SXY] = sxy
+            _store(out, k, i, last, theta, rho, var, n, sx, sy, sxx, syy, sxy)
             k += 1
         # the next vector starts at the point that ended this one
         i = last + 1
@@ -210,9 +215,9 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
 
 
 # -- split and merge (the comparison method) -------------------------------------------------------
-@nb.njit(cache=True)
-def _fit_run(px, py, a, b, out, k):
-    n = float(b - a + 1)
+@nb.njit(cache=True, inline="always")
+def _run_sums(px, py, a, b):
+    """n, sum x, sum y, sum x^2, sum y^2, sum xy of points a..b (batch, for split and merge)."""
     sx = 0.0
     sy = 0.0
     sxx = 0.0
@@ -224,34 +229,19 @@ def _fit_run(px, py, a, b, out, k):
         sxx += px[j] * px[j]
         syy += py[j] * py[j]
         sxy += px[j] * py[j]
+    return float(b - a + 1), sx, sy, sxx, syy, sxy
+
+
+@nb.njit(cache=True)
+def _fit_run(px, py, a, b, out, k):
+    n, sx, sy, sxx, syy, sxy = _run_sums(px, py, a, b)
     theta, rho, var = _line_from_sums(n, sx, sy, sxx, syy, sxy)
-    out[k, _FIRST] = a
-    out[k, _LAST] = b
-    out[k, _THETA] = theta
-    out[k, _RHO] = rho
-    out[k, _VAR] = var
-    out[k, _N] = n
-    out[k, _SX] = sx
-    out[k, _SY] = sy
-    out[k, _SXX] = sxx
-    out[k, _SYY] = syy
-    out[k, _SXY] = sxy
+    _store(out, k, a, b, theta, rho, var, n, sx, sy, sxx, syy, sxy)
 
 
 @nb.njit(cache=True)
 def _max_residual(px, py, a, b):
-    n = float(b - a + 1)
-    sx = 0.0
-    sy = 0.0
-    sxx = 0.0
-    syy = 0.0
-    sxy = 0.0
-    for j in range(a, b + 1):
-        sx += px[j]
-        sy += py[j]
-        sxx += px[j] * px[j]
-        syy += py[j] * py[j]
-        sxy += px[j] * py[j]
+    n, sx, sy, sxx, syy, sxy = _run_sums(px, py, a, b)
     theta, rho, _ = _line_from_sums(n, sx, sy, sxx, syy, sxy)
     c = np.cos(theta)
     s = np.sin(theta)
