@@ -70,7 +70,8 @@ class Dashboard:
     def __init__(self, config: DashboardConfig | None = None) -> None:
         self.config = cfg = config or DashboardConfig()
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vecloc", verbose=False)
-        self.server.gui.configure_theme(control_layout="collapsible", control_width="large", show_share_button=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
+        self.server.gui.main_panel.dock_right()
         self.server.gui.set_panel_label("vecloc")
         params = LocalizerParams()
         # a re-run starts once a slider has rested, so it never competes with a drag for the interpreter
@@ -456,7 +457,10 @@ class Dashboard:
                 self._map_info()
             self._draw_static_trajectories()
             self._draw(frame)
-        self.view.fit_camera()
+        if self._follow:  # new browsers start over the robot, 16 m across
+            self.view.fit_camera(around_xy=frame.result.pose[:2], span_m=16.0)
+        else:
+            self.view.fit_camera()
         self.gui_timeline.max = max(1, len(replay) - 1)
         self.gui_init_pose.value = tuple(float(v) for v in replay.start_pose)
         self._plot_serial = -1

@@ -265,10 +265,12 @@ class LiveSource:
                         self.recorded += 1
                 self.slot.put(scan)
         except (VeclocError, OSError) as err:
-            self.error = err
+            if not self._stop.is_set():
+                self.error = err
         except Exception as err:  # a reader bug must not kill the dashboard either
-            log.exception("live source %s failed", self.name)
-            self.error = err
+            if not self._stop.is_set():  # (closing the port under a blocked read is not one)
+                log.exception("live source %s failed", self.name)
+                self.error = err
         finally:
             if self._close is not None:
                 with contextlib.suppress(Exception):
