@@ -12,14 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
+from vecloc.bench.machine import commit, machine_info, pin_one_core
 from vecloc.extraction import extract_vectors, split_and_merge
 from vecloc.geometry import wrap_angle
 from vecloc.localizer import Localizer, Status, process_scan
@@ -29,13 +27,6 @@ from vecloc.progress import progress
 from vecloc.vmap import VectorMap
 
 __all__ = ["accuracy", "extraction_timing", "main", "matching_timing", "pipeline_speed", "tiled_map"]
-
-
-def _pin_one_core() -> None:
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-    except (AttributeError, OSError):
-        pass
 
 
 #: the corridor trial of maps/README.md: 135 m, two corners, 41 doors (closed ones drawn flush), glass
@@ -252,27 +243,6 @@ def matching_timing(sizes=(100, 1_000, 10_000, 100_000), repeats: int = 200, see
     return rows
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 WORLDS = ("clean", "cluttered", "corridor")
 
 
@@ -296,8 +266,8 @@ def _aggregate(runs: list[dict]) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    _pin_one_core()
-    res: dict = {"machine": _machine(), "commit": _commit()}
+    pin_one_core()
+    res: dict = {"machine": machine_info(), "commit": commit()}
     seeds = [args.seed + k for k in range(3)]
     for world in WORLDS:
         runs = [accuracy(world, seed=s, max_scans=args.scans) for s in (seeds if world != "corridor" else seeds[:1])]
@@ -305,7 +275,10 @@ def main(args: argparse.Namespace) -> int:
     res["speed"] = pipeline_speed(seed=args.seed, n_scans=min(args.scans or 1500, 1500))
     res["table2_extraction"] = extraction_timing(runs=200 if args.scans else 1000)
     res["table3_matching"] = matching_timing(repeats=50 if args.scans else 200)
-    print(f"machine: {res['machine']} (commit {res['commit']}, one core)")
+    m = res["machine"]
+    print(
+        f"machine: {m['cpu']}, {m['cores']} cores, load {m['load_average_1_5_15min']}; commit {res['commit']}; one core"
+    )
     for world in WORLDS:
         a = res[world]
         ins = a["inside_3sigma"]

@@ -20,8 +20,6 @@ import argparse
 import json
 import math
 import os
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import asdict
@@ -29,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vecloc.bench.machine import commit, machine_info, pin_one_core
 from vecloc.errors import OutputError
 
 __all__ = ["PAPER", "main", "method_metrics"]
@@ -82,58 +81,6 @@ def _average(rows: list[dict]) -> dict:
             status[s] = status.get(s, 0) + c
     out["status"] = status
     return out
-
-
-# -- machine --------------------------------------------------------------------------------------------
-def _machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        load = [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        load = []
-    return {
-        "load_average_1_5_15min": load,
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "system": f"{platform.system()} {platform.release()}",
-    }
-
-
-def _commit() -> str:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "vecloc"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + (" (with uncommitted changes under vecloc/)" if dirty else "")
-
-
-def _pin_one_core() -> tuple[int | None, set[int] | None]:
-    """Run on one core (timings are per core); returns it and the affinity to restore."""
-    try:
-        before = set(os.sched_getaffinity(0))
-        core = sorted(before)[-1]
-        os.sched_setaffinity(0, {core})
-        return core, before
-    except (AttributeError, OSError):
-        return None, None
 
 
 # -- experiments ------------------------------------------------------------------------------------------
@@ -486,7 +433,7 @@ def main(args: argparse.Namespace) -> int:
     except OSError as err:
         raise OutputError(f"cannot create {out}: {err.strerror}") from err
     quick = bool(args.quick)
-    core, affinity = _pin_one_core() if getattr(args, "pin_core", True) else (None, None)
+    core, affinity = pin_one_core() if getattr(args, "pin_core", True) else (None, None)
     try:
         return _main(args, out, quick, core, t_start)
     finally:
@@ -515,8 +462,8 @@ def _main(args: argparse.Namespace, out: Path, quick: bool, core: int | None, t_
     figures = _figures(out / "figures", keep, table2, table3)
     res = {
         "mode": "quick" if quick else "paper",
-        "machine": _machine() | {"pinned_core": core},
-        "commit": _commit(),
+        "machine": machine_info() | {"pinned_core": core},
+        "commit": commit(),
         "seeds": [int(args.seed)] if quick else [int(args.seed) + i for i in range(3)],
         "scans_per_run": {w: len(k["scans"]) for w, k in keep.items()},
         "localized_every_nth_scan": 6 if quick else 1,
