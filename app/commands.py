@@ -14,6 +14,7 @@ import ipaddress
 import logging
 import signal
 import threading
+from pathlib import Path
 
 from vecloc.errors import VeclocError
 
@@ -95,9 +96,16 @@ def _check_host(host: str) -> None:
 def _serve(args: argparse.Namespace) -> int:
     from app.server import Dashboard, DashboardConfig
 
-    if not 0 < args.port < 65536:
-        raise ServeError(f"--port must be 1-65535, got {args.port}")
+    if not 0 <= args.port < 65536:
+        raise ServeError(f"--port must be 0-65535 (0: any free port), got {args.port}")
     _check_host(args.host)
+    for what, path in (("map", args.map_path), ("log", args.log_path), ("parameter file", args.params_path)):
+        if path and not Path(path).is_file():
+            raise ServeError(f"{what} {path} does not exist")
+    if args.params_path:
+        from vecloc.params import load_params
+
+        load_params(args.params_path)  # a bad file stops here, with its one-line reason
     layers = tuple(s.strip() for s in args.layers.split(",")) if args.layers else None
     cfg = DashboardConfig(
         host=args.host,
@@ -123,6 +131,8 @@ def _serve(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ServeError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
     dash.start()
+    if args.port and dash.server.get_port() != args.port:
+        log.warning("port %d is in use; the dashboard took the next free one, %d", args.port, dash.server.get_port())
     print(f"vecloc dashboard on http://{args.host}:{dash.server.get_port()}  (Ctrl-C to stop)", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())

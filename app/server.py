@@ -585,7 +585,7 @@ class Dashboard:
     def start(self) -> Dashboard:
         """Open the configured (or default) source and start the loop."""
         cfg = self.config
-        if cfg.params_path and Path(cfg.params_path).exists():
+        if cfg.params_path:
             self._apply_params(lambda: self.state.load_params_file(cfg.params_path))
         self.state.set_speed(cfg.speed)
         try:
