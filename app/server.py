@@ -210,10 +210,13 @@ class Dashboard:
         @self.gui_restart.on_click
         @g("Restart")
         def _(ev) -> None:
+            pose = tuple(float(v) for v in self.gui_init_pose.value)
+            if self.state.live is not None:
+                self.state.reset_live(pose)
+                return
             rep = self.state.replay
             if rep is None:
-                raise VeclocError("restarting from a pose needs a replay")
-            pose = tuple(float(v) for v in self.gui_init_pose.value)
+                raise VeclocError("no source to restart")
             self.open_replay(dataclasses.replace(rep, init_pose=pose), use_map=False)
 
     def _build_sources(self) -> None:
@@ -462,6 +465,7 @@ class Dashboard:
         else:
             self.view.fit_camera()
         self.gui_timeline.max = max(1, len(replay) - 1)
+        self.gui_timeline.disabled = False
         self.gui_init_pose.value = tuple(float(v) for v in replay.start_pose)
         self._plot_serial = -1
         self.notify("Source", f"{replay.name}: {replay.summary or f'{len(replay)} scans'}", "success")
@@ -473,6 +477,7 @@ class Dashboard:
     def _open_live_source(self, src: sources.LiveSource, init_pose=None) -> None:
         pose = tuple(float(v) for v in (init_pose if init_pose is not None else self.gui_init_pose.value))
         self.state.open_live(src, init_pose=pose)
+        self.gui_timeline.disabled = True  # live: no timeline to scrub
         self._live_error_seen = None
         with self._draw_lock, self.server.atomic():
             for layer in ("odometry", "truth", "estimated"):

@@ -234,6 +234,7 @@ class AppState:
             self.track = Track()
             self.track.n = 0
             self._odom_map = np.zeros((0, 3))
+            self._times = np.zeros(0)
             self.live_processed = 0
             self.index = 0
             self.frame = None
@@ -241,6 +242,13 @@ class AppState:
             self.track_serial += 1
             if not source.started:
                 source.start()
+
+    def reset_live(self, pose, cov=None) -> None:
+        """Start the live localizer again from ``pose`` (x, y, theta) [m, m, rad]."""
+        with self._lock:
+            if self._localizer is None:
+                raise VeclocError("no live source is running")
+            self._localizer.reset(pose, cov)
 
     def close_live(self) -> None:
         with self._lock:

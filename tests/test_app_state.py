@@ -45,6 +45,7 @@ def make_state(trial, **kw) -> tuple[AppState, FakeClock]:
 
 def test_replay_follows_the_clock_at_ten_times_real_time(trial, reference):
     st, clock = make_state(trial)
+    st.tick_budget_s = float("inf")  # the computation never holds the clock back (a fake clock, a slow machine)
     st.set_speed(10.0)
     st.tick()  # starts the clock
     for _ in range(30):  # one second of wall time at 30 frames/s
