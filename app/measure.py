@@ -138,6 +138,25 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
                 f"max {lat.max():.2f} ms over {len(lat)} changes (auto re-run on)"
             )
             dash._apply_params(st.reset_params)
+            if page is not None:  # the same through the browser: key presses on a slider
+                page.get_by_role("tab", name="Tuning").click()
+                label = page.get_by_text("max_gap_m [m]", exact=True)
+                row = label.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+                thumb = row.get_by_role("slider")
+                thumb.focus()
+                dash.latencies_ms.clear()
+                for i in range(60):
+                    thumb.press("ArrowRight" if i < 30 else "ArrowLeft")
+                    page.wait_for_timeout(30)
+                page.wait_for_timeout(300)
+                lat = np.array(dash.latencies_ms)
+                if lat.size:
+                    print(
+                        f"  through the browser (slider key presses, from the server receiving the change): "
+                        f"median {np.median(lat):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, max {lat.max():.2f} ms "
+                        f"over {len(lat)} changes"
+                    )
+                dash._apply_params(st.reset_params)
             # 2. replay speed: first pass (the background run computes ahead of the playback), then
             # on a computed run
             rep = st.replay

@@ -398,9 +398,8 @@ class Dashboard:
             else:
                 h = gui.add_number(label, value, min=s.min, max=s.max, step=step, hint=hint)
 
-        @h.on_update
         @self._guard(f"Parameter {s.stage}.{s.name}")
-        def _(ev) -> None:
+        def apply(ev) -> None:
             if self._syncing or ev.client is None:
                 return
             v = ev.target.value
@@ -408,6 +407,13 @@ class Dashboard:
             t_change = ev.target.update_timestamp  # when the server received the change
             self._apply_params(lambda: self.state.set_param(s.stage, s.name, v), t_change)
 
+        # A coroutine runs on viser's event loop at once, where a plain callback would wait for a
+        # worker thread: the change -> redraw path (about 2 ms) skips that queue. Nothing in it
+        # waits for the event loop (messages are only queued), so it cannot block itself.
+        async def on_update(ev) -> None:
+            apply(ev)
+
+        h.on_update(on_update)
         return h
 
     def _apply_params(self, change: Callable[[], Frame | None], t_change: float | None = None) -> None:
