@@ -510,7 +510,13 @@ class Dashboard:
     def load_map_file(self, path: str | Path, layers: list[str] | None = None) -> None:
         p = Path(path)
         opts = {"layers": layers} if layers and p.suffix.lower() == ".dxf" else {}
-        self.set_map(load_map(p, **opts), f"loaded {p.name}")
+        vm = load_map(p, **opts)
+        names = [n.upper() for n in vm.layer_names]
+        if not layers and "WALLS" in names and ({"OBSTACLES", "PATH"} & set(names)):
+            # a simulator world file: the map is its WALLS layer, the rest is what the map lacks
+            vm = vm.subset(vm.layer_ids == names.index("WALLS"))
+            self.notify("Map", f"{p.name} is a simulated world: using its WALLS layer as the map")
+        self.set_map(vm, f"loaded {p.name}")
 
     def set_map(self, vm: VectorMap, reason: str = "") -> None:
         """Use ``vm`` at once: the localizer, the map layer and the scan on screen (map editor contract)."""

@@ -97,3 +97,17 @@ def test_export_the_run_on_screen(dash, tmp_path):
         time.sleep(0.2)
     assert out.with_suffix(".viser").stat().st_size > 10_000
     assert "from-dashboard.html" in (out.parent / "index.html").read_text()
+
+
+def test_a_simulated_world_file_loads_its_walls_as_the_map(dash):
+    from app.sources import MAPS_DIR
+
+    path = MAPS_DIR / "sim-clean.dxf"
+    if not path.is_file():
+        pytest.skip("maps/sim-clean.dxf is not in this checkout")
+    old = dash.state.map
+    dash.load_map_file(path)
+    vm = dash.state.map
+    assert set(vm.layer_names[i] for i in set(vm.layer_ids.tolist())) == {"WALLS"}
+    assert len(vm) == len(old)  # the same 60 walls as the built-in clean world
+    dash.set_map(old, "back")
