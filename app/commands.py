@@ -45,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
     p.add_argument("--map", dest="map_path", help="map file (DXF or JSON)")
-    p.add_argument("--layers", help="DXF layers to use, comma-separated (default: all)")
+    p.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
+    p.add_argument("--init", dest="init_pose", type=_pose, help="initial pose 'x,y,theta' (live and log sources)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--log", dest="log_path", help="replay this log (CARMEN, ROS bag, LMS200 capture, recording)")
     src.add_argument("--trial", default="corridor", choices=("corridor", "clean", "cluttered"), help="simulated trial")
@@ -69,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--log", dest="log_path", help="log to replay (CARMEN, ROS bag, LMS200 capture)")
     g.add_argument("--trial", choices=("corridor", "clean", "cluttered"), help="a simulated trial instead of a log")
     e.add_argument("--map", dest="map_path", help="map file (DXF or JSON); a trial brings its own")
-    e.add_argument("--layers", help="DXF layers to use, comma-separated (default: all)")
+    e.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
     e.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML)")
     e.add_argument("--out", required=True, help="output page, e.g. static/run.html (NAME.viser is written beside it)")
     e.add_argument("--init-pose", type=_pose, help="initial pose 'x,y,theta' (default: first odometry pose)")
@@ -79,6 +80,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--max-scans", type=int, help="use at most this many scans")
     e.add_argument("--force", action="store_true", help="overwrite existing outputs")
     e.set_defaults(func=_export)
+
+
+def _layers(values: list[str] | None) -> tuple[str, ...] | None:
+    """``--layers A B`` or ``--layers A,B`` (as ``vecloc localize`` and ``vecloc map`` take them)."""
+    if not values:
+        return None
+    return tuple(name.strip() for item in values for name in item.split(",") if name.strip())
 
 
 def _check_host(host: str) -> None:
@@ -106,7 +114,7 @@ def _serve(args: argparse.Namespace) -> int:
         from vecloc.params import load_params
 
         load_params(args.params_path)  # a bad file stops here, with its one-line reason
-    layers = tuple(s.strip() for s in args.layers.split(",")) if args.layers else None
+    layers = _layers(args.layers)
     cfg = DashboardConfig(
         host=args.host,
         port=args.port,
@@ -121,6 +129,7 @@ def _serve(args: argparse.Namespace) -> int:
         speed=args.speed,
         paused=args.paused,
         record_dir=args.record_dir,
+        init_pose=args.init_pose,
     )
     if args.measure:
         from app.measure import measure

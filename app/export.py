@@ -288,7 +288,7 @@ Made with <code>vecloc export</code> or the dashboard's <em>Export</em> button.<
 def export_from_args(args) -> int:
     """``vecloc export`` (arguments from :mod:`app.commands`)."""
     params = load_params(args.params_path) if args.params_path else LocalizerParams()
-    layers = [s.strip() for s in args.layers.split(",") if s.strip()] if args.layers else None
+    layers = [name.strip() for item in args.layers for name in item.split(",") if name.strip()] if args.layers else None
     if args.trial:
         replay = sources.builtin_trial(args.trial, max_scans=args.max_scans)
         vm = replay.map

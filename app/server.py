@@ -58,6 +58,7 @@ class DashboardConfig:
     paused: bool = False
     record_dir: str = "recordings"
     export_dir: str = "static"
+    init_pose: tuple[float, float, float] | None = None  # live and log sources start here when given
 
 
 def _fmt_speed(x: float) -> str:
@@ -608,8 +609,10 @@ class Dashboard:
         try:
             if cfg.map_path:
                 self.load_map_file(cfg.map_path, list(cfg.map_layers) if cfg.map_layers else None)
+            if cfg.init_pose is not None:
+                self.gui_init_pose.value = tuple(float(v) for v in cfg.init_pose)
             if cfg.log_path:
-                self.open_replay(sources.load_replay(cfg.log_path), use_map=False)
+                self.open_replay(sources.load_replay(cfg.log_path, init_pose=cfg.init_pose), use_map=False)
             elif cfg.lms200_port:
                 self.open_live(cfg.lms200_port, cfg.baud)
             else:

@@ -45,6 +45,7 @@ import numpy as np
 
 from vecloc.errors import DeviceError
 from vecloc.lms200 import protocol as P
+from vecloc.vmap import VectorMap
 
 __all__ = ["EmulatorStats", "EmulatorTiming", "FaultRates", "LMS200Emulator", "LogSource", "SceneSource"]
 
@@ -156,6 +157,29 @@ class SceneSource:
         ]
         self._a = np.array([w[0] for w in walls], dtype=np.float64)
         self._b = np.array([w[1] for w in walls], dtype=np.float64)
+
+    #: the scene as a vector map (free space on the left of every vector): ``maps/emulator-room.json``
+    MAP_SEGMENTS = (
+        (0, 0, 10, 0),
+        (10, 0, 10, 4),
+        (10, 4, 5, 4),
+        (4, 4, 0, 4),
+        (0, 4, 0, 0),
+        (4, 4.2, 4, 4),  # door jambs, facing the opening
+        (5, 4, 5, 4.2),
+        (15, 14, -5, 14),  # the far wall, seen through the door
+        (7, 1, 7, 1.5),  # the pillar, facing outward
+        (7, 1.5, 7.5, 1.5),
+        (7.5, 1.5, 7.5, 1),
+        (7.5, 1, 7, 1),
+    )
+    #: where the sensor is at t = 0
+    START_POSE = (1.5, 2.0, 0.0)
+
+    @classmethod
+    def vector_map(cls) -> VectorMap:
+        """The scene's walls as a :class:`VectorMap`, so a live demo can localize against it."""
+        return VectorMap.from_segments(np.array(cls.MAP_SEGMENTS, float), meta={"source": "LMS200 emulator scene"})
 
     def pose(self, t_s: float) -> tuple[float, float, float]:
         """Sensor pose (x [m], y [m], theta [rad]) at time ``t_s``."""
