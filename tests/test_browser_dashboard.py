@@ -15,17 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from app.measure import CHROMIUM
+from app.measure import CHROMIUM_ARGS as ARGS
 
 pytestmark = [
     pytest.mark.browser,

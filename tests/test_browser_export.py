@@ -10,19 +10,9 @@ import numpy as np
 import pytest
 
 from app.export import export_replay
+from app.measure import CHROMIUM
+from app.measure import CHROMIUM_ARGS as ARGS
 from app.sources import builtin_trial
-
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.browser,

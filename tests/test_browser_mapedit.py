@@ -17,20 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.measure import CHROMIUM as _CHROMIUM
+from app.measure import CHROMIUM_ARGS as ARGS
 from vecloc.dxf import read_dxf, write_dxf
 from vecloc.vmap import VectorMap
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+CHROMIUM = Path(_CHROMIUM)
 
 pytestmark = [
     pytest.mark.browser,
