@@ -20,7 +20,6 @@ never queued.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import logging
 import threading
 import time
@@ -32,9 +31,8 @@ import numpy as np
 
 from app.sources import LiveSource, Replay, odometry_in_map
 from vecloc.errors import VeclocError
-from vecloc.geometry import compose, relative, wrap_angle
+from vecloc.geometry import relative, wrap_angle
 from vecloc.localizer import Localizer, Status, StepResult, predict, process_scan
-from vecloc.odom_stream import LiveOdometry
 from vecloc.params import LocalizerParams, load_params, save_params
 from vecloc.scan import Scan
 from vecloc.vmap import VectorMap
@@ -232,11 +230,6 @@ class AppState:
             self.replay = None
             self.live = source
             self._localizer = Localizer(self.map, self.params, init_pose=init_pose)
-            # scans without odometry (a bare LMS200) get a constant-velocity prediction from the
-            # last two estimates as their odometry, so the prediction and its covariance move on
-            self._live_odom = LiveOdometry()
-            self._live_synth: tuple[float, float, float] = (0.0, 0.0, 0.0)
-            self._live_last_est: tuple[float, float, float] | None = None
             self._live_scans = []
             self.track = Track()
             self.track.n = 0
@@ -479,17 +472,8 @@ class AppState:
             if self.live is not src or scan is None or self._localizer is None:
                 return False
             t0 = time.monotonic()
-            if scan.odom_pose is None:
-                # the increment from the last estimate to the constant-velocity prediction, chained
-                # into a synthetic odometry (increments taken between predictions would feed back)
-                predicted = self._live_odom.pose_for(scan.t)
-                if predicted is not None and self._live_last_est is not None:
-                    self._live_synth = compose(self._live_synth, relative(self._live_last_est, predicted))
-                scan = dataclasses.replace(scan, odom_pose=self._live_synth)
+            # a scan without odometry (a bare LMS200) is predicted at constant velocity by the localizer
             res = self._localizer.step(scan)
-            est = (float(res.pose[0]), float(res.pose[1]), float(res.pose[2]))
-            self._live_odom.observe(scan.t, est)
-            self._live_last_est = est
             k = self.track.n
             self.track.store(k, res, self.version)
             self._live_scans = [scan]  # only the newest is kept (re-processing on a parameter change)

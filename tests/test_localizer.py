@@ -143,3 +143,22 @@ def test_process_scan_is_pure():
     np.testing.assert_array_equal(a.pose, b.pose)
     assert a.n_matches == 3 and a.n_scan_vectors == 3
     assert set(a.timings_s) == {"extract", "match", "estimate", "total"}
+
+
+def test_scans_without_odometry_are_predicted_at_constant_velocity():
+    # a bare scanner driving at 0.3 m/s through a room: no odometry at all
+    segs = room_segments(10, 6)
+    vm = VectorMap.from_segments(segs)
+    poses = _line((2, 3), (6, 3), 500)  # 4 m in 500 scans of 26.64 ms: 0.3 m/s
+    rng = np.random.default_rng(4)
+    scans = [
+        Scan(0.02664 * i, ANGLES, cast(p, ANGLES, segs) + rng.normal(0, 0.01, ANGLES.size)) for i, p in enumerate(poses)
+    ]
+    res = _run(vm, scans, poses[0])
+    err = np.array([math.hypot(r.pose[0] - p[0], r.pose[1] - p[1]) for r, p in zip(res, poses)])
+    assert err.max() < 0.02
+    # the prediction moves with the robot (not standing still): it is within centimetres of the truth
+    pred = np.array([math.hypot(r.predicted_pose[0] - p[0], r.predicted_pose[1] - p[1]) for r, p in zip(res, poses)])
+    assert np.median(pred[10:]) < 0.003
+    # and its uncertainty grows with the time between scans
+    assert res[5].predicted_cov[0, 0] > res[5].cov[0, 0]

@@ -210,6 +210,8 @@ class Localizer:
         self.pose: np.ndarray | None = None
         self.cov = np.zeros((3, 3))
         self._last_odom: tuple[float, float, float] | None = None
+        self._last_t: float | None = None  # time of the last estimate
+        self._prev_est: tuple[float, tuple[float, ...]] | None = None  # (t, pose) of the one before
         if init_pose is not None:
             self.reset(init_pose, init_cov)
 
@@ -220,12 +222,34 @@ class Localizer:
         default = np.diag([mp.initial_sigma_xy_m**2, mp.initial_sigma_xy_m**2, mp.initial_sigma_theta_rad**2])
         self.cov = np.asarray(cov, np.float64).copy() if cov is not None else default
         self._last_odom = None
+        self._last_t = None
+        self._prev_est = None
 
     def set_map(self, vector_map: VectorMap) -> None:
         self.map = vector_map
 
     def set_params(self, params: LocalizerParams) -> None:
         self.params = params
+
+    def _predict_constant_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """No odometry: keep the body-frame velocity of the last two estimates for ``t - t_last``."""
+        assert self.pose is not None
+        mp = self.params.motion
+        if self._last_t is None:
+            return self.pose.copy(), self.cov.copy()
+        dt = min(max(t - self._last_t, 0.0), mp.no_odom_horizon_s)
+        delta = (0.0, 0.0, 0.0)
+        if self._prev_est is not None and self._last_t > self._prev_est[0]:
+            span = self._last_t - self._prev_est[0]
+            step = relative(self._prev_est[1], tuple(self.pose))
+            if span <= mp.no_odom_horizon_s:
+                delta = (step[0] * dt / span, step[1] * dt / span, step[2] * dt / span)
+        pose, cov = predict(self.pose, self.cov, delta, mp)
+        # the velocity itself is uncertain: the noise grows with time, moving or not
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        q = np.diag([(mp.no_odom_speed_sigma_mps * dt) ** 2] * 2 + [(mp.no_odom_turn_sigma_radps * dt) ** 2])
+        return pose, cov + rot @ q @ rot.T
 
     def predict_for(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
         """The pose and covariance predicted for ``scan`` from its odometry.
@@ -238,7 +262,9 @@ class Localizer:
                 raise EstimationError("the localizer has no initial pose and the scan has no odometry")
             self.reset(scan.odom_pose)
         assert self.pose is not None
-        if scan.odom_pose is None or self._last_odom is None:
+        if scan.odom_pose is None:
+            return self._predict_constant_velocity(scan.t)
+        if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
         delta = relative(self._last_odom, scan.odom_pose)
         return predict(self.pose, self.cov, delta, self.params.motion)
@@ -247,7 +273,10 @@ class Localizer:
         """Predict from the scan's odometry, then correct with the scan."""
         pose_pred, cov_pred = self.predict_for(scan)
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
+        if self.pose is not None and self._last_t is not None:
+            self._prev_est = (self._last_t, tuple(float(v) for v in self.pose))
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
+        self._last_t = float(scan.t)
         if scan.odom_pose is not None:
             ox, oy, oth = scan.odom_pose
             self._last_odom = (float(ox), float(oy), float(oth))

@@ -150,7 +150,11 @@ class EstimationParams(_Validated):
 
 @dataclass(frozen=True)
 class MotionParams(_Validated):
-    """Prediction from odometry increments: std-devs grow with the distance and turn driven."""
+    """Prediction from odometry increments: std-devs grow with the distance and turn driven.
+
+    Scans without odometry (a bare LMS200) are predicted at constant velocity from the last two
+    estimates, with a noise that grows with the time since the last scan.
+    """
 
     trans_per_trans: float = _p(0.1, "m/m", 0.0, 2.0, "translation std-dev per metre driven", 0.005)
     trans_per_rot: float = _p(0.02, "m/rad", 0.0, 2.0, "translation std-dev per radian turned", 0.005)
@@ -159,6 +163,20 @@ class MotionParams(_Validated):
     lateral_per_trans: float = _p(0.02, "m/m", 0.0, 2.0, "sideways std-dev per metre driven (slip)", 0.005)
     initial_sigma_xy_m: float = _p(0.05, "m", 0.0, 10.0, "initial position std-dev", 0.005)
     initial_sigma_theta_rad: float = _p(0.02, "rad", 0.0, 3.2, "initial heading std-dev", 0.005)
+    no_odom_speed_sigma_mps: float = _p(
+        0.5,
+        "m/s",
+        0.0,
+        10.0,
+        "without odometry: std-dev of the speed change per second (constant-velocity model)",
+        0.05,
+    )
+    no_odom_turn_sigma_radps: float = _p(
+        0.5, "rad/s", 0.0, 10.0, "without odometry: std-dev of the turn-rate change per second", 0.05
+    )
+    no_odom_horizon_s: float = _p(
+        1.0, "s", 0.0, 10.0, "without odometry: longest gap the velocity is extrapolated over", 0.1
+    )
 
 
 @dataclass(frozen=True)
