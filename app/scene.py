@@ -162,6 +162,8 @@ class SceneView:
         if n == 0:
             seg = np.zeros((1, 2, 3), np.float32)
         col = np.asarray(color, np.uint8)
+        if col.size == 0:
+            col = np.zeros(3, np.uint8)  # nothing to draw (no vectors in this scan): any colour
         if col.ndim == 1 or n == 0:
             colors = np.broadcast_to(col.reshape(-1, 3)[:1].reshape(1, 1, 3), (seg.shape[0], 2, 3))
         else:
