@@ -281,6 +281,20 @@ class LMS200Emulator:
         self.timing = timing or EmulatorTiming()
         self.faults = faults or FaultRates()
         self.link = Path(link) if link is not None else None
+        if self.link is not None:
+            # the link is ours to replace only if it is a link (to an old pty); never a user's file
+            if self.link.exists() and not self.link.is_symlink():
+                raise DeviceError(f"--link {self.link} exists and is not a link; choose another path")
+            if (
+                self.link.is_symlink()
+                and self.link.resolve().exists()
+                and not str(self.link.resolve()).startswith("/dev/")
+            ):
+                raise DeviceError(
+                    f"--link {self.link} points to {self.link.resolve()}, not a device; choose another path"
+                )
+            if not self.link.parent.is_dir():
+                raise DeviceError(f"--link folder {self.link.parent} does not exist")
         self.address = address
         self.type_string = type_string
         self.password = bytes(password)
