@@ -8,8 +8,11 @@ taking the parsed arguments and returning an exit code.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import os
+import signal
 import sys
 from importlib.metadata import entry_points
 
@@ -33,6 +36,10 @@ def _register_all(sub: argparse._SubParsersAction) -> None:
         module.register(sub)
 
 
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="vecloc",
@@ -45,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"
     )
+    # SIGTERM ends a command like Ctrl-C: outputs in progress are removed, finished ones stay
+    with contextlib.suppress(ValueError):  # not in the main thread (tests): leave it alone
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args) or 0)
     except VeclocError as err:
@@ -53,6 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vecloc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our output went away (| head): not an error of ours
+        with contextlib.suppress(OSError):
+            sys.stdout = open(os.devnull, "w")
+        return 0
+    except IsADirectoryError as err:
+        print(f"vecloc: error: {err.filename} is a folder; give a file name", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from vecloc.atomic import AtomicFile
-from vecloc.errors import LogError, ParameterError
+from vecloc.errors import LogError, OutputError, ParameterError
 from vecloc.geometry import yaw_to_quaternion
 from vecloc.localizer import Localizer
 from vecloc.logs import read_scans
@@ -78,6 +78,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Outputs must not be an input, each other, or a folder."""
+    inputs = {Path(p).resolve() for p in (args.map, args.log, args.params) if p}
+    outs = [Path(p) for p in (args.out, args.tum) if p]
+    for o in outs:
+        if o.resolve() in inputs:
+            raise OutputError(f"output {o} is one of the inputs; choose another name")
+        if o.is_dir():
+            raise OutputError(f"output {o} is a folder; give a file name")
+    if len(outs) == 2 and outs[0].resolve() == outs[1].resolve():
+        raise OutputError(f"--out and --tum are the same file ({outs[0]})")
+
+
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else LocalizerParams()
     options: dict = {}
@@ -96,9 +109,14 @@ def run(args: argparse.Namespace) -> int:
         if first is None:
             raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA")
         init = first
+    _check_outputs(args)
     outputs = [AtomicFile(args.out, overwrite=args.force)]
     if args.tum:
-        outputs.append(AtomicFile(args.tum, overwrite=args.force))
+        try:
+            outputs.append(AtomicFile(args.tum, overwrite=args.force))
+        except BaseException:
+            outputs[0].abort()
+            raise
     counts: Counter[str] = Counter()
     times = []
     try:
