@@ -26,7 +26,7 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 def _scan_lines(path: Path) -> int:
     if not path.exists():
         return 0
-    return sum(1 for line in path.read_bytes().splitlines() if line.startswith(b"FLASER"))
+    return sum(1 for line in path.read_bytes().splitlines() if line.startswith((b"FLASER", b"RAWLASER1")))
 
 
 def test_record_killed_with_sigkill_is_readable(tmp_path: Path) -> None:

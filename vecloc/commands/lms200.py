@@ -12,7 +12,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d = lsub.add_parser("decode", help="decode a raw LMS200 byte capture into a CARMEN log")
     d.add_argument("capture", type=Path, help="bytes received from the device (telegrams back to back)")
     d.add_argument("--out", type=Path, required=True, help="CARMEN log to write (.clf)")
-    d.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    d.add_argument(
+        "--force", "--overwrite", dest="overwrite", action="store_true", help="replace an existing output file"
+    )
     d.add_argument(
         "--measuring-mode",
         type=lambda s: int(s, 0),
@@ -25,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _decode(args: argparse.Namespace) -> int:
+    import os
+
+    from vecloc.errors import LogError
     from vecloc.io.carmen import CarmenWriter
     from vecloc.io.lms200_capture import Lms200CaptureReader
 
@@ -33,11 +38,22 @@ def _decode(args: argparse.Namespace) -> int:
         measuring_mode=args.measuring_mode,
         scan_period_s=None if args.period_ms is None else args.period_ms / 1000.0,
     )
+    if args.out.exists() and not args.overwrite:
+        raise LogError(f"{args.out} exists; pass --force to replace it")
+    # written under a temporary name and renamed at the end: an interrupted or failed decode
+    # leaves nothing under the output name
+    part = args.out.with_name(f".{args.out.name}.part")
     n = 0
-    with reader, CarmenWriter(args.out, overwrite=args.overwrite) as out:
-        for scan in reader.records():
-            out.write(scan)
-            n += 1
+    try:
+        with reader, CarmenWriter(part, overwrite=True) as out:
+            for scan in reader.records():
+                out.write(scan)
+                n += 1
+        if n == 0:
+            raise LogError(f"{args.capture} holds no measurement telegram ({reader.telegrams} telegrams read)")
+        os.replace(part, args.out)
+    finally:
+        part.unlink(missing_ok=True)
     damaged = reader.stats.skipped
     print(
         f"{args.capture}: {reader.telegrams} telegrams ({n} scans, {reader.stats.other} replies), "
@@ -48,8 +64,4 @@ def _decode(args: argparse.Namespace) -> int:
             print(f"  {cmd:#04x}: {count}")
     if reader.stats.first_problems:
         print("  first problems: " + "; ".join(reader.stats.first_problems))
-    if n == 0:
-        from vecloc.errors import LogError
-
-        raise LogError(f"{args.capture} holds no measurement telegram ({reader.telegrams} telegrams read)")
     return 0

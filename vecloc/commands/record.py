@@ -32,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scans", type=int, default=None, help="stop after N scans (default: until interrupted)")
     p.add_argument("--out", type=Path, required=True, help="CARMEN log to write (.clf)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument(
+        "--force", "--overwrite", dest="overwrite", action="store_true", help="replace an existing output file"
+    )
     p.add_argument("--append", action="store_true", help="append to an existing output file")
     p.add_argument("--fsync", action="store_true", help="fsync after every line (survives power loss, slower)")
     p.add_argument(
@@ -53,6 +55,13 @@ def _record(args: argparse.Namespace) -> int:
 
     if args.scans is not None and args.scans < 1:
         raise DeviceError(f"--scans must be at least 1, got {args.scans}")
+    if args.odom_udp is not None and not 0 < args.odom_udp < 65536:
+        raise DeviceError(f"--odom-udp must be a port 1-65535, got {args.odom_udp}")
+    if args.append and args.overwrite:
+        raise DeviceError("--append and --force contradict each other; choose one")
+    if args.out.exists() and not (args.overwrite or args.append):
+        raise DeviceError(f"{args.out} exists; pass --force to replace it or --append to add to it")
+    existed = args.out.exists()
     fov, res = args.variant
     params = DriverParams(baud=args.baud, fov_deg=fov, resolution_deg=res)
     odom: UdpOdometry | SerialOdometry | None = None
@@ -64,11 +73,13 @@ def _record(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     lms = LMS200(args.lms200, params)
     n = 0
+    opened = False
     try:
+        if odom is not None:
+            odom.start()
+        lms.connect()  # a port that does not open fails here, before any file is made
         with CarmenWriter(args.out, overwrite=args.overwrite, append=args.append, fsync=args.fsync) as out:
-            if odom is not None:
-                odom.start()
-            lms.connect()
+            opened = True
             print(
                 f"recording {lms.type_string} on {args.lms200} at {lms.baud} Bd -> {args.out}",
                 file=sys.stderr,
@@ -89,5 +100,8 @@ def _record(args: argparse.Namespace) -> int:
         lms.close()
         if odom is not None:
             odom.stop()
-        print(f"recorded {n} scans to {args.out}; driver: {lms.stats.summary()}", file=sys.stderr)
+        if opened and n == 0 and not existed:
+            args.out.unlink(missing_ok=True)  # nothing recorded: no header-only file left behind
+        if opened:
+            print(f"recorded {n} scans to {args.out}; driver: {lms.stats.summary()}", file=sys.stderr)
     return 0

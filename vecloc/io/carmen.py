@@ -228,7 +228,8 @@ def format_odom(rec: OdomRecord, *, host: str = "vecloc", logger_t: float | None
 
 
 def format_scan(scan: Scan, *, host: str = "vecloc", logger_t: float | None = None) -> str:
-    """One line: ``FLASER`` for a 180 deg scan from -90 deg without sensor offset, else ``ROBOTLASER1``."""
+    """One line: ``FLASER`` for a 180 deg scan from -90 deg without sensor offset, else ``ROBOTLASER1``;
+    ``RAWLASER1`` (no pose fields) for a scan without odometry, so that none is invented on reading."""
     n = scan.n_beams
     lt = scan.t if logger_t is None else logger_t
     ranges = " ".join(_fmt_range(float(r), scan.max_range_m) for r in scan.ranges_m)
@@ -243,6 +244,13 @@ def format_scan(scan: Scan, *, host: str = "vecloc", logger_t: float | None = No
         and scan.sensor_offset == (0.0, 0.0, 0.0)
     )
     p = f"{pose[0]:.6f} {pose[1]:.6f} {pose[2]:.6f}"
+    if scan.odom_pose is None:
+        fov = step * (n - 1) if n > 1 else 0.0
+        start = float(a[0]) + scan.sensor_offset[2] if n else 0.0
+        return (
+            f"RAWLASER1 0 {start:.9f} {fov:.9f} {step:.9f} {scan.max_range_m:.6f} 0.010000 0 {n} {ranges} 0 "
+            f"{scan.t:.6f} {host} {lt:.6f}"
+        )
     if is_flaser:
         return f"FLASER {n} {ranges} {p} {p} {scan.t:.6f} {host} {lt:.6f}"
     ox, oy, oth = scan.sensor_offset
@@ -275,7 +283,7 @@ class CarmenWriter:
         except OSError as err:
             raise LogError(f"cannot write {self.path}: {err.strerror}") from err
         if not append or self._fh.tell() == 0:
-            self._write("# vecloc CARMEN log\n# message formats defined: ODOM FLASER ROBOTLASER1")
+            self._write("# vecloc CARMEN log\n# message formats defined: ODOM FLASER ROBOTLASER1 RAWLASER1")
 
     def _write(self, line: str) -> None:
         self._fh.write(line + "\n")
