@@ -101,8 +101,6 @@ def run(args: argparse.Namespace) -> int:
     vm = load_map(args.map, **options)
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
     scans, stats = read_scans(args.log, **log_options)
-    if stats.skipped:
-        log.warning("%s: %s", args.log, stats.summary())
     init = args.init
     if init is None:
         first = next((s.odom_pose for s in scans if s.odom_pose is not None), None)

@@ -144,7 +144,15 @@ class RosbagReader:
     def _read_static_tf(self) -> None:
         conns = [c for c in self._reader.connections if c.topic == "/tf_static" and c.msgtype == TF]
         edges: dict[str, tuple[str, tuple[float, float, float]]] = {}
-        for conn, _t, raw in self._reader.messages(connections=conns):
+        it = self._reader.messages(connections=conns)
+        while True:
+            try:
+                conn, _t, raw = next(it)
+            except StopIteration:
+                break
+            except Exception as err:  # damaged bag data: the sensor offset is what it costs
+                self.stats.skip(self.path.name, f"damaged bag data while reading /tf_static ({type(err).__name__})")
+                break
             try:
                 msg = self._reader.deserialize(raw, conn.msgtype)
             except Exception:  # a broken static transform only costs the sensor offset
@@ -184,7 +192,7 @@ class RosbagReader:
         scan_ids = {id(c) for c in self._scan_conns}
         base: str | None = None
         name = self.path.name
-        for conn, t_ns, raw in self._reader.messages(connections=self._scan_conns + self._odom_conns):
+        for conn, t_ns, raw in self._messages(name):
             where = f"{name}:{conn.topic}@{t_ns}"
             try:
                 msg = self._reader.deserialize(raw, conn.msgtype)
@@ -205,6 +213,26 @@ class RosbagReader:
             yield rec
         if self.stats.skipped:
             log.warning("%s: %s", name, self.stats.summary())
+
+    def _messages(self, name: str) -> Iterator[tuple[Any, int, bytes]]:
+        """The bag's messages; damaged bag data (a corrupt or truncated chunk) ends the reading with a
+        counted, reported skip, keeping everything read before it."""
+        assert self._reader is not None
+        it = self._reader.messages(connections=self._scan_conns + self._odom_conns)
+        last_t = None
+        while True:
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except Exception as err:  # rosbags raises plain errors (OSError from bz2/lz4, ...) on bad bytes
+                after = f" after t={last_t / 1e9:.3f} s" if last_t is not None else ""
+                self.stats.skip(
+                    f"{name}", f"damaged bag data{after} ({type(err).__name__}: {err}); the rest is not read"
+                )
+                return
+            last_t = item[1]
+            yield item
 
     def _scan(self, msg: Any, t_ns: int, base: str | None) -> Scan:
         r = np.asarray(msg.ranges, dtype=np.float64)
