@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         options["units"] = args.units
     vm = load_map(args.map, **options)
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
-    scans, stats = read_scans(args.log, **log_options)
+    scans, _ = read_scans(args.log, **log_options)
     init = args.init
     if init is None:
         first = next((s.odom_pose for s in scans if s.odom_pose is not None), None)
