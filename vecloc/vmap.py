@@ -150,7 +150,8 @@ class VectorMap:
         """Zero-length, non-finite and duplicate vectors (same end points, same direction)."""
         out: list[MapProblem] = []
         seg = self.segments
-        finite = np.isfinite(seg).all(axis=1)
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(seg).all(axis=1) & (np.abs(seg) < 1e9).all(axis=1)  # beyond 1e9 m: not a map
         for i in np.flatnonzero(~finite):
             out.append(MapProblem("non_finite", int(i)))
         with np.errstate(invalid="ignore"):
@@ -202,9 +203,10 @@ class VectorMap:
                 ids[i] = int(row[4]) if len(row) == 5 else 0
             except (TypeError, ValueError) as err:
                 raise MapError(f"map vector {i} holds a value that is not a number") from err
-        return cls.from_segments(
-            seg, layer_ids=ids, layer_names=layers, meta=data.get("meta") or {}, drop_invalid=drop_invalid
-        )
+        meta = data.get("meta") or {}
+        if not isinstance(meta, dict):
+            raise MapError("map JSON 'meta' must be an object")
+        return cls.from_segments(seg, layer_ids=ids, layer_names=layers, meta=meta, drop_invalid=drop_invalid)
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,7 +284,19 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
     if p.suffix.lower() == ".dxf":
         from vecloc.dxf import read_dxf
 
-        return read_dxf(p, **dxf_options)
+        vm = read_dxf(p, **dxf_options)
+        report = vm.meta.get("dxf") or {}
+        missing = [w for w in report.get("warnings", []) if "matches no layer" in w]
+        if missing:
+            names = ", ".join(sorted(report.get("layers", {})))
+            raise MapError(f"{p}: {'; '.join(missing)} (layers: {names})")
+        for what in ("repairs", "errors", "warnings"):
+            for item in report.get(what, []):
+                logging.getLogger(__name__).warning("%s: %s", p, item)
+        return vm
+    given = sorted(k for k, v in dxf_options.items() if v)
+    if given:
+        raise MapError(f"{p} is a JSON map: option(s) {', '.join(given)} apply to DXF maps only")
     try:
         data = json.loads(p.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
