@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import math
 import signal
 import threading
 from pathlib import Path
@@ -104,6 +105,8 @@ def _check_host(host: str) -> None:
 def _serve(args: argparse.Namespace) -> int:
     from app.server import Dashboard, DashboardConfig
 
+    if not (args.speed > 0 and math.isfinite(args.speed)):
+        raise ServeError(f"--speed must be a positive factor, got {args.speed}")
     if not 0 <= args.port < 65536:
         raise ServeError(f"--port must be 0-65535 (0: any free port), got {args.port}")
     _check_host(args.host)

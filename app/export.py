@@ -23,6 +23,7 @@ import base64
 import datetime as _dt
 import html
 import json
+import logging
 import math
 import os
 import socket
@@ -39,6 +40,8 @@ from vecloc.errors import OutputError, VeclocError
 from vecloc.localizer import Localizer
 from vecloc.params import LocalizerParams, load_params
 from vecloc.vmap import VectorMap, load_map
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ExportResult", "client_html", "export_from_args", "export_replay", "write_index"]
 
@@ -138,7 +141,7 @@ def export_replay(
     if out_html.suffix.lower() != ".html":
         raise OutputError(f"--out must end in .html, got {out_html}")
     out_viser, out_meta = out_html.with_suffix(".viser"), out_html.with_suffix(".json")
-    for p in (out_html, out_viser):
+    for p in (out_html, out_viser, out_meta):
         if p.exists() and not overwrite:
             raise OutputError(f"{p} exists; pass --force to replace it")
     try:
@@ -281,6 +284,9 @@ Made with <code>vecloc export</code> or the dashboard's <em>Export</em> button.<
 </body></html>
 """
     path = folder / "index.html"
+    if path.exists() and "vecloc export" not in path.read_text(errors="replace"):
+        log.warning("%s is not an index made by vecloc export; left as it is", path)
+        return path
     _atomic_write(path, page)
     return path
 

@@ -12,6 +12,7 @@ import collections
 import dataclasses
 import functools
 import logging
+import math
 import tempfile
 import threading
 import time
@@ -156,7 +157,9 @@ class Dashboard:
             self.gui_transport = gui.add_button_group("Transport", ("|<", "<", "Play", "Pause", ">"))
             self.gui_timeline = gui.add_slider("Scan", min=0, max=1, step=1, initial_value=0)
             self.gui_speed = gui.add_dropdown(
-                "Speed", [_fmt_speed(s) for s in SPEEDS], initial_value=_fmt_speed(self.config.speed)
+                "Speed",
+                [_fmt_speed(s) for s in SPEEDS],
+                initial_value=_fmt_speed(min(SPEEDS, key=lambda s: abs(math.log(s / self.config.speed)))),
             )
             self.gui_loop = gui.add_checkbox("Loop", True)
             self.gui_follow = gui.add_checkbox("Follow robot", True, hint="keep the camera over the robot")

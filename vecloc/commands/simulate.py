@@ -100,8 +100,18 @@ def func(args: argparse.Namespace) -> int:
         sensor_height_m=args.height,
         seed=args.seed,
     )
-    run = simulate_run(world, cfg, max_scans=args.max_scans)
+    if args.seed < 0:
+        raise SimulateError(f"--seed must be 0 or more, got {args.seed}")
+    if args.max_scans is not None and args.max_scans < 1:
+        raise SimulateError(f"--max-scans must be at least 1, got {args.max_scans}")
     tum = args.tum or args.truth.with_suffix(".tum")
+    outs = [Path(args.out), Path(args.truth), Path(tum)]
+    if len({o.resolve() for o in outs}) < 3:
+        raise SimulateError("--out, --truth and the TUM file must be three different files")
+    for o in outs:
+        if o.exists() and not args.force:
+            raise SimulateError(f"{o} exists; pass --force to replace it")  # checked before anything is written
+    run = simulate_run(world, cfg, max_scans=args.max_scans)
     write_carmen(run, args.out, overwrite=args.force)
     write_truth_csv(run, args.truth, overwrite=args.force)
     write_truth_tum(run, tum, overwrite=args.force)
