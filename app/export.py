@@ -25,9 +25,7 @@ import html
 import json
 import logging
 import math
-import os
 import socket
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +34,7 @@ import numpy as np
 
 from app import sources
 from app.state import Frame
+from vecloc.atomic import AtomicFile
 from vecloc.errors import OutputError, VeclocError
 from vecloc.localizer import Localizer
 from vecloc.params import LocalizerParams, load_params
@@ -90,16 +89,8 @@ def embed(client: str, recording: bytes, title: str) -> str:
 
 
 def _atomic_write(path: Path, data: bytes | str) -> None:
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-        os.chmod(tmp, 0o644)  # shared pages: readable by a web server
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicFile(path, overwrite=True, binary=True) as out:
+        out.fh.write(data.encode("utf-8") if isinstance(data, str) else data)
 
 
 def _free_port() -> int:

@@ -33,6 +33,9 @@ def atomic_path(path: str | os.PathLike[str], *, overwrite: bool = False) -> Ite
     os.close(fd)
     try:
         yield Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # the mode of a plainly created file, not mkstemp's 0600
         os.replace(tmp, p)
     finally:
         Path(tmp).unlink(missing_ok=True)
