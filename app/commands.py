@@ -74,7 +74,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
     e.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML)")
     e.add_argument("--out", required=True, help="output page, e.g. static/run.html (NAME.viser is written beside it)")
-    e.add_argument("--init-pose", type=_pose, help="initial pose 'x,y,theta' (default: first odometry pose)")
+    e.add_argument(
+        "--init",
+        "--init-pose",
+        dest="init_pose",
+        type=_pose,
+        help="initial pose 'x,y,theta' (default: first odometry pose)",
+    )
     e.add_argument(
         "--every", type=int, default=None, help="record every n-th scan (default: 1, or enough for at most 3000 frames)"
     )

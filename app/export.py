@@ -284,6 +284,10 @@ Made with <code>vecloc export</code> or the dashboard's <em>Export</em> button.<
 
 def export_from_args(args) -> int:
     """``vecloc export`` (arguments from :mod:`app.commands`)."""
+    for name in ("every", "max_scans"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise OutputError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     params = load_params(args.params_path) if args.params_path else LocalizerParams()
     layers = [name.strip() for item in args.layers for name in item.split(",") if name.strip()] if args.layers else None
     if args.trial:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from vecloc.atomic import AtomicFile
-from vecloc.errors import LogError, OutputError, ParameterError
+from vecloc.errors import LogError, OutputError
 from vecloc.geometry import yaw_to_quaternion
 from vecloc.localizer import Localizer
 from vecloc.logs import read_scans
@@ -47,7 +47,7 @@ def parse_pose(text: str) -> tuple[float, float, float]:
     except ValueError:
         vals = ()
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise ParameterError(f"--init must be X,Y,THETA (metres, metres, radians), got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be X,Y,THETA (metres, metres, radians), got {text!r}")
     return vals  # type: ignore[return-value]
 
 
