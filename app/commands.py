@@ -124,6 +124,10 @@ def _serve(args: argparse.Namespace) -> int:
 
         load_params(args.params_path)  # a bad file stops here, with its one-line reason
     layers = _layers(args.layers)
+    if args.map_path:
+        from vecloc.vmap import load_map
+
+        load_map(args.map_path, layers=layers)  # so does a map that is not one
     cfg = DashboardConfig(
         host=args.host,
         port=args.port,

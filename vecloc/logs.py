@@ -7,12 +7,15 @@ from a table of (name, sniff, factory); formats add themselves with :func:`regis
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
 
 from vecloc.errors import LogError
 from vecloc.scan import OdomRecord, Scan
@@ -165,4 +168,16 @@ def read_scans(path: str | os.PathLike[str], **options: Any) -> tuple[list[Scan]
         scans = list(scans_with_odometry(reader.records()))
     if not scans:
         raise LogError(f"{path} holds no usable scans ({reader.stats.summary()})")
+    t = np.array([s.t for s in scans])
+    back = int((np.diff(t) < 0).sum()) if t.size > 1 else 0
+    if back:
+        first = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+        logging.getLogger(__name__).warning(
+            "%s: time runs backwards %d time(s) (first at scan %d: %.6f after %.6f); scans are kept in log order",
+            path,
+            back,
+            first,
+            t[first],
+            t[first - 1],
+        )
     return scans, reader.stats
