@@ -60,6 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="DXF layers (names or glob patterns; spaces or commas) that form the map",
     )
+    p.add_argument("--exclude-layers", nargs="+", default=None, help="DXF layers to leave out (names or patterns)")
     p.add_argument(
         "--units", choices=("mm", "cm", "m", "in", "ft"), default=None, help="DXF drawing units (overrides $INSUNITS)"
     )
@@ -98,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
         options["layers"] = [name for item in args.layers for name in item.split(",") if name]
     if args.units:
         options["units"] = args.units
+    if args.exclude_layers:
+        options["exclude_layers"] = [name for item in args.exclude_layers for name in item.split(",") if name]
     vm = load_map(args.map, **options)
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
     scans, _ = read_scans(args.log, **log_options)
