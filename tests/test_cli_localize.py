@@ -98,3 +98,29 @@ def test_existing_output_is_not_overwritten_without_force(trial):
     assert (d / "out.csv").read_text() == "precious\n"
     assert main([*args, "--force"]) == 0
     assert (d / "out.csv").read_text().startswith("t,x,y,theta")
+
+
+def test_outputs_that_clash_with_inputs_or_each_other_are_refused(trial):
+    d, _ = trial
+    base = ["localize", "--map", str(d / "room.json"), "--log", str(d / "run.clf"), "--init", "2,2,0.46"]
+    before = (d / "run.clf").read_bytes()
+    assert main([*base, "--out", str(d / "run.clf"), "--force"]) == 1  # the log itself
+    assert (d / "run.clf").read_bytes() == before
+    assert main([*base, "--out", str(d / "same.x"), "--tum", str(d / "same.x")]) == 1
+    assert not (d / "same.x").exists()
+    (d / "t.tum").write_text("keep\n")
+    assert main([*base, "--out", str(d / "a.csv"), "--tum", str(d / "t.tum")]) == 1
+    assert (d / "t.tum").read_text() == "keep\n" and not (d / "a.csv").exists()
+    assert not list(d.glob(".*.part"))
+    # DXF options on a JSON map are an error, not silently ignored
+    assert main([*base, "--out", str(d / "b.csv"), "--layers", "WALLS"]) == 1
+
+
+def test_a_misspelt_dxf_layer_is_an_error(trial):
+    d, _ = trial
+    from pathlib import Path
+
+    corridor = Path(__file__).resolve().parents[1] / "maps" / "corridor.dxf"
+    args = ["localize", "--map", str(corridor), "--layers", "WALLS", "DORS", "--log", str(d / "run.clf")]
+    assert main([*args, "--out", str(d / "c.csv")]) == 1
+    assert not (d / "c.csv").exists()
