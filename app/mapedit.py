@@ -400,15 +400,7 @@ def crossings(seg: np.ndarray, tol_m: float = 1e-6) -> tuple[np.ndarray, np.ndar
     if pairs.shape[0] == 0:
         return np.zeros((0, 2), np.int64), np.zeros((0, 2))
     i, j = fid[pairs[:, 0]], fid[pairs[:, 1]]
-    p, r = seg[i, 0:2], seg[i, 2:4] - seg[i, 0:2]
-    q, s = seg[j, 0:2], seg[j, 2:4] - seg[j, 0:2]
-    len_i, len_j = np.hypot(r[:, 0], r[:, 1]), np.hypot(s[:, 0], s[:, 1])
-    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
-    qp = q - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
-        w = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
-    ok = np.abs(denom) > 1e-12 * len_i * len_j
+    p, r, t, w, ok, len_i, len_j = mapclean.line_crossings(seg, i, j)
     cross = ok & (t * len_i > tol_m) & (t * len_i < len_i - tol_m) & (w * len_j > tol_m) & (w * len_j < len_j - tol_m)
     pts = p[cross] + t[cross, None] * r[cross]
     return np.stack([i[cross], j[cross]], axis=1), pts

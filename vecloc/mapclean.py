@@ -39,6 +39,7 @@ __all__ = [
     "clean_segments",
     "drop_duplicates",
     "drop_zero_length",
+    "line_crossings",
     "loop_signed_areas",
     "merge_collinear",
     "orient_from_seeds",
@@ -332,6 +333,23 @@ def merge_collinear(
     return new_seg, new_ids, int(merged_member.sum()), int(out_groups.size)
 
 
+def line_crossings(seg: np.ndarray, i: np.ndarray, j: np.ndarray):
+    """Where the lines of segments ``i`` and ``j`` cross: p + t r on i and q + w s on j.
+
+    Returns (p, r, t, w, ok, len_i, len_j); ``ok`` is False for parallel pairs.
+    """
+    p, r = seg[i, 0:2], seg[i, 2:4] - seg[i, 0:2]
+    q, s = seg[j, 0:2], seg[j, 2:4] - seg[j, 0:2]
+    len_i, len_j = np.hypot(r[:, 0], r[:, 1]), np.hypot(s[:, 0], s[:, 1])
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
+        w = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
+    ok = np.abs(denom) > 1e-12 * len_i * len_j
+    return p, r, t, w, ok, len_i, len_j
+
+
 def split_at_intersections(
     segments: np.ndarray, layer_ids: np.ndarray, dist_tol_m: float
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -345,15 +363,7 @@ def split_at_intersections(
     if pairs.shape[0] == 0:
         return seg, ids, 0
     i, j = pairs[:, 0], pairs[:, 1]
-    p, r = seg[i, 0:2], seg[i, 2:4] - seg[i, 0:2]
-    q, s = seg[j, 0:2], seg[j, 2:4] - seg[j, 0:2]
-    len_i, len_j = np.hypot(r[:, 0], r[:, 1]), np.hypot(s[:, 0], s[:, 1])
-    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
-    qp = q - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
-        w = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
-    ok = np.abs(denom) > 1e-12 * len_i * len_j
+    p, r, t, w, ok, len_i, len_j = line_crossings(seg, i, j)
     on_i = ok & (t * len_i >= -dist_tol_m) & (t * len_i <= len_i + dist_tol_m)
     on_j = ok & (w * len_j >= -dist_tol_m) & (w * len_j <= len_j + dist_tol_m)
     inner_i = (t * len_i > dist_tol_m) & (t * len_i < len_i - dist_tol_m)
