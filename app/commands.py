@@ -97,6 +97,19 @@ def _layers(values: list[str] | None) -> tuple[str, ...] | None:
 
 
 def _check_host(host: str) -> None:
+    import socket
+
+    # an address this machine cannot listen on is an error now, not a server without a socket later
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+    except socket.gaierror as err:
+        raise ServeError(f"--host {host}: {err.strerror}") from err
+    family, _, _, _, addr = infos[0]
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((addr[0], 0))
+    except OSError as err:
+        raise ServeError(f"--host {host}: cannot listen there ({err.strerror})") from err
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:

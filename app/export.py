@@ -290,6 +290,8 @@ def export_from_args(args) -> int:
             raise OutputError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     params = load_params(args.params_path) if args.params_path else LocalizerParams()
     layers = [name.strip() for item in args.layers for name in item.split(",") if name.strip()] if args.layers else None
+    if args.trial and args.map_path:
+        log.warning("--trial brings its own map; --map %s is not used", args.map_path)
     if args.trial:
         replay = sources.builtin_trial(args.trial, max_scans=args.max_scans)
         vm = replay.map
