@@ -465,8 +465,9 @@ def read_dxf(
     rep["source"] = str(p)
     if not p.is_file():
         raise MapError(f"map file {p} does not exist" if not p.exists() else f"map path {p} is not a file")
-    if not (0.0 < chord_tol_m < 10.0):
-        raise MapError(f"chord tolerance must be in (0, 10) m, got {chord_tol_m}")
+    if not (1e-4 <= chord_tol_m < 10.0):
+        # finer chords than 0.1 mm are shorter than the clean-up's same-point tolerance and would vanish
+        raise MapError(f"chord tolerance must be in [0.0001, 10) m, got {chord_tol_m}")
     include = layer_patterns(layers)
     exclude = layer_patterns(exclude_layers) or ()
     doc, repairs, errors, messages = _open(p)
