@@ -36,12 +36,19 @@ def _register_all(sub: argparse._SubParsersAction) -> None:
         module.register(sub)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors are one line and exit code 1, like every other error of vecloc."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _terminate(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vecloc",
         description="Map-based localization of mobile robots with 2D laser range finders by vector matching.",
     )
