@@ -269,10 +269,7 @@ class Dashboard:
         @self.gui_log_upload.on_upload
         @g("Upload log")
         def _(ev) -> None:
-            f = ev.target.value
-            path = self._upload_dir / Path(f.name).name
-            path.write_bytes(f.content)
-            self.open_replay(sources.load_replay(path), use_map=False)
+            self.open_replay(sources.load_replay(self._save_upload(ev)), use_map=False)
 
         @self.gui_connect.on_click
         @g("LMS200")
@@ -303,10 +300,7 @@ class Dashboard:
         @self.gui_map_upload.on_upload
         @g("Upload map")
         def _(ev) -> None:
-            f = ev.target.value
-            path = self._upload_dir / Path(f.name).name
-            path.write_bytes(f.content)
-            self.load_map_file(path, self._layers_option())
+            self.load_map_file(self._save_upload(ev), self._layers_option())
 
         @self.gui_export.on_click
         @g("Export")
@@ -479,6 +473,13 @@ class Dashboard:
         self.gui_init_pose.value = tuple(float(v) for v in replay.start_pose)
         self._plot_serial = -1
         self.notify("Source", f"{replay.name}: {replay.summary or f'{len(replay)} scans'}", "success")
+
+    def _save_upload(self, ev) -> Path:
+        """An uploaded file, kept in the server's upload folder under its own name."""
+        f = ev.target.value
+        path = self._upload_dir / Path(f.name).name
+        path.write_bytes(f.content)
+        return path
 
     def open_live(self, port: str, baud: int) -> None:
         src = sources.lms200_scans(port, baud)
