@@ -27,6 +27,7 @@ from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import relative, wrap_angle
 from vecloc.matching import Matches, candidate_box, match_at
+from vecloc.odom_stream import predict_constant_velocity
 from vecloc.params import LocalizerParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -211,7 +212,7 @@ class Localizer:
         self.cov = np.zeros((3, 3))
         self._last_odom: tuple[float, float, float] | None = None
         self._last_t: float | None = None  # time of the last estimate
-        self._prev_est: tuple[float, tuple[float, ...]] | None = None  # (t, pose) of the one before
+        self._prev_est: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the one before
         if init_pose is not None:
             self.reset(init_pose, init_cov)
 
@@ -239,11 +240,12 @@ class Localizer:
             return self.pose.copy(), self.cov.copy()
         dt = min(max(t - self._last_t, 0.0), mp.no_odom_horizon_s)
         delta = (0.0, 0.0, 0.0)
-        if self._prev_est is not None and self._last_t > self._prev_est[0]:
-            span = self._last_t - self._prev_est[0]
-            step = relative(self._prev_est[1], tuple(self.pose))
-            if span <= mp.no_odom_horizon_s:
-                delta = (step[0] * dt / span, step[1] * dt / span, step[2] * dt / span)
+        if self._prev_est is not None and 0.0 < self._last_t - self._prev_est[0] <= mp.no_odom_horizon_s:
+            here = (float(self.pose[0]), float(self.pose[1]), float(self.pose[2]))
+            ahead = predict_constant_velocity(
+                self._prev_est[0], self._prev_est[1], self._last_t, here, t, max_horizon_s=mp.no_odom_horizon_s
+            )
+            delta = relative(here, ahead)
         pose, cov = predict(self.pose, self.cov, delta, mp)
         # the velocity itself is uncertain: the noise grows with time, moving or not
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -274,7 +276,7 @@ class Localizer:
         pose_pred, cov_pred = self.predict_for(scan)
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
         if self.pose is not None and self._last_t is not None:
-            self._prev_est = (self._last_t, tuple(float(v) for v in self.pose))
+            self._prev_est = (self._last_t, (float(self.pose[0]), float(self.pose[1]), float(self.pose[2])))
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         if scan.odom_pose is not None:
