@@ -87,6 +87,7 @@ def test_a_parameter_change_reprocesses_the_scan_on_screen(trial, reference):
     np.testing.assert_array_equal(frame.result.predicted_pose, before.predicted_pose)
     frame = st.set_param("segmentation", "min_points", 6)
     assert frame.result.n_scan_vectors == before.n_scan_vectors
+    st.set_param("matching", "gate_sigma", 0.0)  # fixed gates, not widened by the uncertainty
     frame = st.set_param("matching", "max_distance_m", 0.001)
     assert frame.result.n_matches < before.n_matches
     st.reset_params()

@@ -85,7 +85,7 @@ def test_plain_corridor_corrects_across_and_in_heading_but_not_along():
     sx, sy = math.sqrt(last.cov[0, 0]), math.sqrt(last.cov[1, 1])
     # the along-corridor uncertainty grows with the distance driven; across it stays small
     assert sx > math.sqrt(res[0].cov[0, 0]) >= 0.3
-    assert sy < 0.01
+    assert sy < 0.03  # the floor: estimation.model_sigma_xy_m
     assert res[-1].estimate.observable.shape == (2, 3)
 
 

@@ -13,7 +13,7 @@ def test_every_field_has_unit_range_and_a_valid_default():
     assert len(specs) >= 25
     for s in specs:
         assert s.unit and s.doc and s.min <= s.default <= s.max, s
-    assert {s.stage for s in specs} == {"segmentation", "matching", "estimation", "motion"}
+    assert {s.stage for s in specs} == {"segmentation", "matching", "estimation", "motion", "tracking"}
 
 
 def test_out_of_range_values_raise_never_clamp():

@@ -13,6 +13,7 @@ corner or cross wall is matched.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterable, Iterator
@@ -26,13 +27,17 @@ from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import relative, wrap_angle
-from vecloc.matching import Matches, candidate_box, match_at
+from vecloc.matching import Matches, candidate_box, explained_fraction, match_at
 from vecloc.odom_stream import predict_constant_velocity
-from vecloc.params import LocalizerParams, MotionParams
+from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
 
 __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "process_scan", "run_localizer"]
+
+
+#: scan points tested for the health score (a subsample: the share is what matters)
+_HEALTH_POINTS = 90
 
 
 class Status(StrEnum):
@@ -42,6 +47,8 @@ class Status(StrEnum):
     SINGULAR = "singular"  #: all matched vectors parallel: corrected across them and in heading only
     TOO_FEW_MATCHES = "too_few_matches"  #: prediction kept
     REJECTED = "rejected"  #: a correction was found but failed a check; prediction kept
+    LOST = "lost"  #: the pose is not known any more (the tracker searches for it)
+    GLOBAL = "global"  #: no pose yet: global localization is gathering evidence
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +68,7 @@ class StepResult:
     estimate: PoseEstimate | None
     reason: str = ""
     timings_s: dict[str, float] = field(default_factory=dict)
+    explained: float = math.nan  # share of the scan's points the map explains at ``pose`` (the health)
 
     @property
     def n_scan_vectors(self) -> int:
@@ -119,8 +127,44 @@ def _fuse(pose_pred, cov_pred, est_pose, est_cov, obs):
     return pose, 0.5 * (cov + cov.T), math.sqrt(max(d2, 0.0))
 
 
+def _gates(cov_pred, mp: MatchingParams) -> tuple[float, float, MatchingParams]:
+    """The direction gate [rad], the heading variance [rad^2] the distance gate widens with, and
+    the candidate region's bounds, all grown with the predicted pose uncertainty."""
+    k = mp.gate_sigma
+    var_theta = max(float(cov_pred[2, 2]), 0.0)
+    sig_theta = math.sqrt(var_theta)
+    angle = min(max(mp.max_angle_rad, mp.max_angle_rad + k * sig_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
+    if k <= 0:
+        return mp.max_angle_rad, 0.0, mp
+    region = dataclasses.replace(
+        mp,
+        odom_error_x_m=mp.odom_error_x_m + k * math.sqrt(max(float(cov_pred[0, 0]), 0.0)),
+        odom_error_y_m=mp.odom_error_y_m + k * math.sqrt(max(float(cov_pred[1, 1]), 0.0)),
+        odom_error_phi_rad=min(mp.odom_error_phi_rad + k * sig_theta, math.pi),
+    )
+    return angle, var_theta, region
+
+
+def _model_cov(ep: EstimationParams) -> np.ndarray:
+    return np.diag([ep.model_sigma_xy_m**2, ep.model_sigma_xy_m**2, ep.model_sigma_theta_rad**2])
+
+
+def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """``cov`` with each axis' variance raised to at least the floor's (correlations scaled along)."""
+    d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    want = np.sqrt(np.maximum(np.diag(cov), np.diag(floor)))
+    scale = want / d
+    return cov * np.outer(scale, scale)
+
+
 def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred) -> StepResult:
-    """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status)."""
+    """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status).
+
+    The gates of step 2 (direction, distance, candidate region) grow with the predicted pose
+    uncertainty, so a tracker whose prediction has drifted still finds its walls; the estimate's
+    covariance (eq. 29) is inflated by the model error the sensor model does not know about
+    (``estimation.model_sigma_*``) and the fused covariance never falls below it.
+    """
     t0 = time.perf_counter()
     pose_pred = np.asarray(pose_pred, np.float64)
     cov_pred = np.asarray(cov_pred, np.float64)
@@ -130,11 +174,12 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     vectors = extract_vectors(points, sp)
     t1 = time.perf_counter()
     # Step 2: the candidate region psi_G at the predicted pose, then matching in the map frame
+    max_angle, var_theta, region = _gates(cov_pred, mp)
     a = scan.angles_rad
     off = scan.sensor_offset[2]
     fov = (float(a[0]) + off, float(a[-1]) + off) if a.size else (-math.pi / 2, math.pi / 2)
     box = candidate_box(
-        pose_pred, mp, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=min(fov), fov_max_rad=max(fov)
+        pose_pred, region, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=min(fov), fov_max_rad=max(fov)
     )
     view = vm.matching_view  # touching collinear map vectors merged (built once per map)
     mm = view.merged
@@ -144,12 +189,14 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
         pose_pred,
         mm,
         cand,
-        mp.max_angle_rad,
+        max_angle,
         mp.max_distance_m,
         cov_xy=cov_pred[:2, :2],
         gate_sigma=mp.gate_sigma,
+        var_theta=var_theta,
     )
     t2 = time.perf_counter()
+    stride = max(1, points.shape[0] // _HEALTH_POINTS)
 
     def result(status: Status, pose, cov, est, reason="") -> StepResult:
         # report matches against the caller's map: the original piece nearest each scan vector
@@ -164,10 +211,11 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
                 matches.distance2_m2,
                 matches.n_candidates,
             )
+        health = explained_fraction(points[::stride], pose, mm, cand, params.tracking.explain_distance_m)
         t3 = time.perf_counter()
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
-            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings
+            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health
         )
 
     if len(matches) < ep.min_matches:
@@ -191,12 +239,18 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
                 est, matches = est3, kept
     if not est.ok:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
+    model = _model_cov(ep)
+    est = dataclasses.replace(est, cov=est.cov + model)
     corr = est.pose - pose_pred
-    if math.hypot(corr[0], corr[1]) > ep.max_correction_m or abs(wrap_angle(corr[2])) > ep.max_correction_rad:
+    k = ep.gate_sigma
+    lim_m = max(ep.max_correction_m, k * math.sqrt(max(float(np.linalg.eigvalsh(cov_pred[:2, :2])[-1]), 0.0)))
+    lim_rad = max(ep.max_correction_rad, k * math.sqrt(max(float(cov_pred[2, 2]), 0.0)))
+    if math.hypot(corr[0], corr[1]) > lim_m or abs(wrap_angle(corr[2])) > lim_rad:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "correction too large")
     pose, cov, d = _fuse(pose_pred, cov_pred, est.pose, est.cov, est.observable)
     if ep.gate_sigma > 0 and d > ep.gate_sigma:
         return result(Status.REJECTED, pose_pred, cov_pred, est, f"innovation {d:.1f} sigma")
+    cov = _floor_cov(cov, model)
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
 
 

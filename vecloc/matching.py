@@ -19,7 +19,14 @@ from vecloc.extraction import ScanVectors
 from vecloc.params import MatchingParams
 from vecloc.vmap import VectorMap
 
-__all__ = ["Matches", "candidate_box", "match_full_search", "match_vectors", "segment_distance2"]
+__all__ = [
+    "Matches",
+    "candidate_box",
+    "explained_fraction",
+    "match_full_search",
+    "match_vectors",
+    "segment_distance2",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,13 +135,17 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 
 @nb.njit(cache=True)
-def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, k2, out_map, out_d2):
+def _match(
+    pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, out_map, out_d2
+):
     """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly.
 
     A pair is accepted when dist^2 (eq. 7) is under ``max_d2``, or under ``k2`` times its
-    expected value 2 n^T cov_xy n from the predicted position uncertainty across the map vector
-    (normal n): a robot whose position along a corridor has drifted still matches the next door
-    jamb, while the gate across walls stays as tight as the prediction is.
+    expected value from the predicted pose uncertainty: 2 n^T cov_xy n across the map vector
+    (normal n) for the position, plus (r_1^2 + r_2^2) var_theta for the heading, which moves an
+    end point at range r_j by about r_j dtheta. A robot whose position along a corridor has drifted
+    still matches the next door jamb, and one whose heading is uncertain still matches far walls,
+    while the gate stays as tight as the prediction is.
     """
     n_s = s_start_r.shape[0]
     cos_gate = np.cos(max_angle)
@@ -153,6 +164,14 @@ def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max
         norm = np.sqrt(dx * dx + dy * dy)
         best = np.inf
         arg = -1
+        r2_sum = 0.0
+        if var_theta > 0.0:
+            r2_sum = (
+                s_start_r[i, 0] * s_start_r[i, 0]
+                + s_start_r[i, 1] * s_start_r[i, 1]
+                + s_end_r[i, 0] * s_end_r[i, 0]
+                + s_end_r[i, 1] * s_end_r[i, 1]
+            )
         if norm > 0.0:
             ux = dx / norm
             uy = dy / norm
@@ -166,7 +185,7 @@ def _match(pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max
                     nx = -m_dir[j, 1]
                     ny = m_dir[j, 0]
                     var_n = nx * nx * cov_xy[0, 0] + 2.0 * nx * ny * cov_xy[0, 1] + ny * ny * cov_xy[1, 1]
-                    gate = max(gate, k2 * 2.0 * var_n)
+                    gate = max(gate, k2 * (2.0 * var_n + r2_sum * var_theta))
                 limit = min(gate, best)
                 # eq. 7: both end points to the map segment
                 d2 = _point_seg_d2(s_start[i, 0], s_start[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
@@ -193,6 +212,7 @@ def _run(
     pose=_IDENTITY,
     cov_xy=_NO_COV,
     gate_sigma: float = 0.0,
+    var_theta: float = 0.0,
 ) -> Matches:
     k = len(vectors)
     out_map = np.empty(k, np.int64)
@@ -209,6 +229,7 @@ def _run(
             max_angle_rad,
             max_distance_m**2,
             np.asarray(cov_xy, np.float64),
+            float(var_theta),
             gate_sigma**2,
             out_map,
             out_d2,
@@ -241,14 +262,16 @@ def match_at(
     *,
     cov_xy=None,
     gate_sigma: float = 0.0,
+    var_theta: float = 0.0,
 ) -> Matches:
     """Match robot-frame scan vectors placed at ``pose_xyt`` against the candidate ids ``cand``.
 
-    With ``cov_xy`` (the predicted position covariance, 2 x 2) and ``gate_sigma`` > 0 the distance
-    gate also widens to ``gate_sigma`` standard deviations across each map vector.
+    With ``cov_xy`` (the predicted position covariance, 2 x 2), ``var_theta`` (the predicted
+    heading variance [rad^2]) and ``gate_sigma`` > 0 the distance gate also widens to
+    ``gate_sigma`` standard deviations of the end points' predicted displacement across each map vector.
     """
     cov = _NO_COV if cov_xy is None else cov_xy
-    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt, cov, gate_sigma)
+    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt, cov, gate_sigma, var_theta)
 
 
 def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingParams) -> Matches:
@@ -259,3 +282,34 @@ def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingP
 def segment_distance2(r_xy: np.ndarray, q1_xy: np.ndarray, q2_xy: np.ndarray) -> float:
     """eq. 8 for one point and one segment (for tests and tools)."""
     return float(_point_seg_d2(r_xy[0], r_xy[1], q1_xy[0], q1_xy[1], q2_xy[0], q2_xy[1]))
+
+
+@nb.njit(cache=True)
+def _explained(pose, pts, cand, m_start, m_end, d2_max):
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    n = pts.shape[0]
+    hit = 0
+    for i in range(n):
+        gx = pose[0] + c * pts[i, 0] - s * pts[i, 1]
+        gy = pose[1] + s * pts[i, 0] + c * pts[i, 1]
+        for p in range(cand.shape[0]):
+            j = cand[p]
+            if _point_seg_d2(gx, gy, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1]) < d2_max:
+                hit += 1
+                break
+    return hit
+
+
+def explained_fraction(points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.ndarray, distance_m: float) -> float:
+    """Share of the robot-frame scan points that lie within ``distance_m`` of a map vector when placed at ``pose_xyt``.
+
+    This is how much of the scan the map explains: near 1 in an empty building, lower with clutter,
+    and near 0 at a wrong pose. ``cand`` are the map vector ids to test (the candidate region's).
+    NaN for a scan without points.
+    """
+    pts = np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        return math.nan
+    hit = _explained(np.asarray(pose_xyt, np.float64), pts, cand, vm.start_xy, vm.end_xy, float(distance_m) ** 2)
+    return hit / pts.shape[0]

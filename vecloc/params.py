@@ -27,6 +27,7 @@ __all__ = [
     "MatchingParams",
     "MotionParams",
     "SegmentationParams",
+    "TrackingParams",
     "field_specs",
     "load_params",
     "save_params",
@@ -122,9 +123,12 @@ class MatchingParams(_Validated):
         "sigma",
         0.0,
         10.0,
-        "first pass: also accept pairs within this many predicted position std-devs across "
-        "the map vector (the along-corridor drift); 0: fixed gate only",
+        "first pass: the distance gate, the direction gate and the candidate region also grow by this many "
+        "predicted std-devs of the pose (position and heading); 0: fixed gates only",
         0.1,
+    )
+    max_angle_cap_rad: float = _p(
+        0.7, "rad", 0.0, 1.5, "largest direction gate however uncertain the predicted heading is", 0.01
     )
 
 
@@ -136,7 +140,12 @@ class EstimationParams(_Validated):
     min_sigma_m: float = _p(0.002, "m", 1e-5, 0.5, "floor of sigma_k in the weight N_k l_k / sigma_k", 0.0005)
     singular_ratio: float = _p(1e-4, "1", 0.0, 0.5, "C is singular when lambda_min / lambda_max is below this", 1e-5)
     map_sigma_m: float = _p(
-        0.005, "m", 0.0, 1.0, "std-dev of a map vector's position (P_m of eq. 29): 5 mm for a surveyed CAD map", 0.001
+        0.02,
+        "m",
+        0.0,
+        1.0,
+        "std-dev of a map vector's position (P_m of eq. 29): a CAD plan or a map built from data is good to a few cm",
+        0.001,
     )
     max_residual_m: float = _p(
         0.1, "m", 0.001, 5.0, "a pair whose RMS end-point residual exceeds this is dropped", 0.005
@@ -145,6 +154,29 @@ class EstimationParams(_Validated):
     max_correction_rad: float = _p(0.35, "rad", 0.001, 1.5, "a heading correction larger than this is rejected", 0.005)
     gate_sigma: float = _p(
         6.0, "sigma", 0.0, 100.0, "reject when the innovation exceeds this Mahalanobis distance (0: off)", 0.1
+    )
+    model_sigma_xy_m: float = _p(
+        0.02,
+        "m",
+        0.0,
+        1.0,
+        "position error of a correction that sensor noise does not explain (map error, wrong pairs, unmapped "
+        "objects, correlated from scan to scan): added to every estimate and the floor of the fused covariance",
+        0.001,
+    )
+    model_sigma_theta_rad: float = _p(0.006, "rad", 0.0, 0.5, "heading counterpart of model_sigma_xy_m", 0.0005)
+    consensus_scans: int = _p(
+        2,
+        "scans",
+        0,
+        20,
+        "a correction that fails the checks is accepted when this many consecutive scans agree on it "
+        "(the prediction was wrong, not the scans); 0: never",
+        1,
+    )
+    consensus_m: float = _p(0.15, "m", 0.0, 5.0, "position agreement of consecutive corrections for consensus", 0.01)
+    consensus_rad: float = _p(
+        0.05, "rad", 0.0, 1.0, "heading agreement of consecutive corrections for consensus", 0.005
     )
 
 
@@ -157,9 +189,9 @@ class MotionParams(_Validated):
     """
 
     trans_per_trans: float = _p(0.1, "m/m", 0.0, 2.0, "translation std-dev per metre driven", 0.005)
-    trans_per_rot: float = _p(0.02, "m/rad", 0.0, 2.0, "translation std-dev per radian turned", 0.005)
+    trans_per_rot: float = _p(0.1, "m/rad", 0.0, 2.0, "translation std-dev per radian turned", 0.005)
     rot_per_trans: float = _p(0.3, "rad/m", 0.0, 5.0, "heading std-dev per metre driven", 0.005)
-    rot_per_rot: float = _p(0.1, "rad/rad", 0.0, 2.0, "heading std-dev per radian turned", 0.005)
+    rot_per_rot: float = _p(0.25, "rad/rad", 0.0, 2.0, "heading std-dev per radian turned", 0.005)
     lateral_per_trans: float = _p(0.02, "m/m", 0.0, 2.0, "sideways std-dev per metre driven (slip)", 0.005)
     initial_sigma_xy_m: float = _p(0.05, "m", 0.0, 10.0, "initial position std-dev", 0.005)
     initial_sigma_theta_rad: float = _p(0.02, "rad", 0.0, 3.2, "initial heading std-dev", 0.005)
@@ -177,6 +209,38 @@ class MotionParams(_Validated):
     no_odom_horizon_s: float = _p(
         1.0, "s", 0.0, 10.0, "without odometry: longest gap the velocity is extrapolated over", 0.1
     )
+    odom_time_offset_s: float = _p(
+        0.0,
+        "s",
+        -1.0,
+        1.0,
+        "the odometry pose used for a scan at time t is the one at t + offset (negative: odometry stamped late)",
+        0.01,
+    )
+
+
+@dataclass(frozen=True)
+class TrackingParams(_Validated):
+    """Knowing when the pose is lost (the per-scan health), and finding it again."""
+
+    explain_distance_m: float = _p(
+        0.1, "m", 0.005, 2.0, "a scan point is explained by the map when it is this close to a map vector", 0.005
+    )
+    lost_sigma_xy_m: float = _p(
+        0.5, "m", 0.01, 100.0, "lost when the position std-dev (largest axis) grows beyond this", 0.01
+    )
+    lost_sigma_theta_rad: float = _p(0.3, "rad", 0.001, 3.2, "lost when the heading std-dev grows beyond this", 0.01)
+    lost_after_s: float = _p(
+        0.6,
+        "s",
+        0.0,
+        60.0,
+        "lost when no correction was accepted for this long while the map explains too little of the scans",
+        0.1,
+    )
+    lost_min_explained: float = _p(
+        0.3, "1", 0.0, 1.0, "share of scan points the map must explain at the pose for it not to be lost", 0.01
+    )
 
 
 @dataclass(frozen=True)
@@ -187,6 +251,7 @@ class LocalizerParams:
     matching: MatchingParams = field(default_factory=MatchingParams)
     estimation: EstimationParams = field(default_factory=EstimationParams)
     motion: MotionParams = field(default_factory=MotionParams)
+    tracking: TrackingParams = field(default_factory=TrackingParams)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return dataclasses.asdict(self)
@@ -224,6 +289,7 @@ _STAGES: dict[str, type] = {
     "matching": MatchingParams,
     "estimation": EstimationParams,
     "motion": MotionParams,
+    "tracking": TrackingParams,
 }
 
 
