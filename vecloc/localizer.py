@@ -14,8 +14,10 @@ corner or cross wall is matched.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -26,7 +28,7 @@ import numpy as np
 from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
-from vecloc.geometry import relative, wrap_angle
+from vecloc.geometry import compose, relative, wrap_angle
 from vecloc.matching import Matches, candidate_box, explained_fraction, match_at
 from vecloc.odom_stream import predict_constant_velocity
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
@@ -127,22 +129,22 @@ def _fuse(pose_pred, cov_pred, est_pose, est_cov, obs):
     return pose, 0.5 * (cov + cov.T), math.sqrt(max(d2, 0.0))
 
 
-def _gates(cov_pred, mp: MatchingParams) -> tuple[float, float, MatchingParams]:
+def _gates(cov_pred, mp: MatchingParams) -> tuple[float, float, tuple[float, float, float]]:
     """The direction gate [rad], the heading variance [rad^2] the distance gate widens with, and
-    the candidate region's bounds, all grown with the predicted pose uncertainty."""
+    how much the candidate region grows (x [m], y [m], phi [rad]), all from the predicted pose
+    uncertainty (``matching.gate_sigma`` std-devs; 0: the fixed gates)."""
     k = mp.gate_sigma
+    if k <= 0:
+        return mp.max_angle_rad, 0.0, (0.0, 0.0, 0.0)
     var_theta = max(float(cov_pred[2, 2]), 0.0)
     sig_theta = math.sqrt(var_theta)
-    angle = min(max(mp.max_angle_rad, mp.max_angle_rad + k * sig_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
-    if k <= 0:
-        return mp.max_angle_rad, 0.0, mp
-    region = dataclasses.replace(
-        mp,
-        odom_error_x_m=mp.odom_error_x_m + k * math.sqrt(max(float(cov_pred[0, 0]), 0.0)),
-        odom_error_y_m=mp.odom_error_y_m + k * math.sqrt(max(float(cov_pred[1, 1]), 0.0)),
-        odom_error_phi_rad=min(mp.odom_error_phi_rad + k * sig_theta, math.pi),
+    angle = min(mp.max_angle_rad + k * sig_theta, max(mp.max_angle_cap_rad, mp.max_angle_rad))
+    grow = (
+        k * math.sqrt(max(float(cov_pred[0, 0]), 0.0)),
+        k * math.sqrt(max(float(cov_pred[1, 1]), 0.0)),
+        k * sig_theta,
     )
-    return angle, var_theta, region
+    return angle, var_theta, grow
 
 
 def _model_cov(ep: EstimationParams) -> np.ndarray:
@@ -174,12 +176,19 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     vectors = extract_vectors(points, sp)
     t1 = time.perf_counter()
     # Step 2: the candidate region psi_G at the predicted pose, then matching in the map frame
-    max_angle, var_theta, region = _gates(cov_pred, mp)
+    max_angle, var_theta, grow = _gates(cov_pred, mp)
     a = scan.angles_rad
     off = scan.sensor_offset[2]
     fov = (float(a[0]) + off, float(a[-1]) + off) if a.size else (-math.pi / 2, math.pi / 2)
     box = candidate_box(
-        pose_pred, region, max_range_m=min(sp.max_range_m, scan.max_range_m), fov_min_rad=min(fov), fov_max_rad=max(fov)
+        pose_pred,
+        mp,
+        max_range_m=min(sp.max_range_m, scan.max_range_m),
+        fov_min_rad=min(fov),
+        fov_max_rad=max(fov),
+        grow_x_m=grow[0],
+        grow_y_m=grow[1],
+        grow_phi_rad=grow[2],
     )
     view = vm.matching_view  # touching collinear map vectors merged (built once per map)
     mm = view.merged
@@ -254,8 +263,28 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
 
 
+#: statuses whose pose came from the scan (a correction was accepted)
+_ACCEPTED = (Status.OK, Status.SINGULAR)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """A correction the checks refused, kept to see whether the next scans agree with it."""
+
+    pose: np.ndarray  # the scan's estimate (map frame)
+    observable: np.ndarray  # (k, 3) the directions it observed
+    count: int  # consecutive scans that agreed so far
+
+
 class Localizer:
-    """Keeps the pose, its covariance and the last odometry reading; :meth:`step` runs one scan."""
+    """The thin stateful tracker around :func:`process_scan`.
+
+    It keeps the pose, its covariance, the odometry of the last scans and two small pieces of
+    tracking state: a refused correction that the next scans may confirm (consensus: when several
+    consecutive scans agree, the prediction was wrong, not the scans), and whether the pose is
+    lost (the health of the last scans). Each :meth:`step` reads as: predict, steps 1-3, confirm,
+    judge the health.
+    """
 
     def __init__(
         self, vector_map: VectorMap, params: LocalizerParams | None = None, init_pose=None, init_cov=None
@@ -264,9 +293,15 @@ class Localizer:
         self.params = params or LocalizerParams()
         self.pose: np.ndarray | None = None
         self.cov = np.zeros((3, 3))
-        self._last_odom: tuple[float, float, float] | None = None
+        self.lost = False
+        self._odom_hist: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=64)
+        self._last_odom: tuple[float, float, float] | None = None  # odometry used for the last scan
+        self._odom_now: tuple[float, float, float] | None = None  # odometry used for the scan in progress
         self._last_t: float | None = None  # time of the last estimate
         self._prev_est: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the one before
+        self._pending: _Pending | None = None
+        self._last_accept_t: float | None = None
+        self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         if init_pose is not None:
             self.reset(init_pose, init_cov)
 
@@ -276,9 +311,13 @@ class Localizer:
         self.pose = np.asarray(pose, np.float64).copy()
         default = np.diag([mp.initial_sigma_xy_m**2, mp.initial_sigma_xy_m**2, mp.initial_sigma_theta_rad**2])
         self.cov = np.asarray(cov, np.float64).copy() if cov is not None else default
+        self.lost = False
         self._last_odom = None
         self._last_t = None
         self._prev_est = None
+        self._pending = None
+        self._last_accept_t = None
+        self._typical_explained = math.nan
 
     def set_map(self, vector_map: VectorMap) -> None:
         self.map = vector_map
@@ -307,6 +346,17 @@ class Localizer:
         q = np.diag([(mp.no_odom_speed_sigma_mps * dt) ** 2] * 2 + [(mp.no_odom_turn_sigma_radps * dt) ** 2])
         return pose, cov + rot @ q @ rot.T
 
+    def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
+        """The scan's odometry pose, shifted by ``motion.odom_time_offset_s`` along the recent odometry."""
+        if scan.odom_pose is None:
+            return None
+        here = (float(scan.odom_pose[0]), float(scan.odom_pose[1]), float(scan.odom_pose[2]))
+        self._odom_hist.append((float(scan.t), here))
+        offset = self.params.motion.odom_time_offset_s
+        if offset == 0.0 or len(self._odom_hist) < 2:
+            return here
+        return _interp_odom(self._odom_hist, float(scan.t) + offset)
+
     def predict_for(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
         """The pose and covariance predicted for ``scan`` from its odometry.
 
@@ -318,25 +368,122 @@ class Localizer:
                 raise EstimationError("the localizer has no initial pose and the scan has no odometry")
             self.reset(scan.odom_pose)
         assert self.pose is not None
-        if scan.odom_pose is None:
+        odom = self._odom_now = self._odom_at(scan)
+        if odom is None:
             return self._predict_constant_velocity(scan.t)
         if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
-        delta = relative(self._last_odom, scan.odom_pose)
-        return predict(self.pose, self.cov, delta, self.params.motion)
+        return predict(self.pose, self.cov, relative(self._last_odom, odom), self.params.motion)
 
     def step(self, scan: Scan) -> StepResult:
-        """Predict from the scan's odometry, then correct with the scan."""
+        """Predict from the scan's odometry, correct with the scan, confirm, judge the health."""
         pose_pred, cov_pred = self.predict_for(scan)
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
+        res = self._confirm(res)
+        res = self._judge(res)
         if self.pose is not None and self._last_t is not None:
             self._prev_est = (self._last_t, (float(self.pose[0]), float(self.pose[1]), float(self.pose[2])))
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
-        if scan.odom_pose is not None:
-            ox, oy, oth = scan.odom_pose
-            self._last_odom = (float(ox), float(oy), float(oth))
+        if self._odom_now is not None:
+            self._last_odom = self._odom_now
         return res
+
+    def _confirm(self, res: StepResult) -> StepResult:
+        """Consensus: a correction refused by the checks wins when consecutive scans agree on it.
+
+        Each refused estimate is carried to the next scan by the same motion as the prediction;
+        when ``estimation.consensus_scans`` consecutive estimates agree (within
+        ``estimation.consensus_m`` / ``consensus_rad`` in the directions they observe), the
+        prediction is taken to be wrong: the estimate is fused as if the prediction's covariance
+        held the disagreement, and the tracker follows the scans.
+        """
+        ep = self.params.estimation
+        est = res.estimate
+        if res.status is not Status.REJECTED or est is None or not est.ok or ep.consensus_scans == 0:
+            self._pending = None
+            return res
+        count = 1
+        prev = self._pending
+        if prev is not None and self.pose is not None:
+            # the previous refused estimate, moved by this scan's predicted motion
+            moved = np.asarray(compose(prev.pose, relative(self.pose, res.predicted_pose)))
+            diff = est.pose - moved
+            diff[2] = wrap_angle(diff[2])
+            obs = est.observable
+            d_xy = np.linalg.norm(obs[:, :2] @ diff[:2])
+            if d_xy <= ep.consensus_m and abs(diff[2]) <= ep.consensus_rad:
+                count = prev.count + 1
+        self._pending = _Pending(est.pose.copy(), est.observable.copy(), count)
+        if count < ep.consensus_scans:
+            return res
+        # the scans agree: accept only if the map explains this scan better at the estimate
+        view = self.map.matching_view.merged
+        cand = view.index.query_box(res.candidate_box)
+        pts = res.points_xy[:: max(1, res.points_xy.shape[0] // _HEALTH_POINTS)]
+        d = self.params.tracking.explain_distance_m
+        at_est = explained_fraction(pts, est.pose, view, cand, d)
+        if not at_est > explained_fraction(pts, res.predicted_pose, view, cand, d):
+            return res
+        self._pending = None
+        xi = est.pose - res.predicted_pose
+        xi[2] = wrap_angle(xi[2])
+        proj = est.observable.T @ est.observable
+        widened = res.predicted_cov + proj @ np.outer(xi, xi) @ proj
+        pose, cov, _ = _fuse(res.predicted_pose, widened, est.pose, est.cov, est.observable)
+        cov = _floor_cov(cov, _model_cov(ep))
+        status = Status.SINGULAR if est.singular else Status.OK
+        reason = f"consensus of {count} scans ({res.reason})"
+        return dataclasses.replace(res, pose=pose, cov=cov, status=status, reason=reason, explained=at_est)
+
+    def _judge(self, res: StepResult) -> StepResult:
+        """The health: the share of the scan the map explains, over its typical value on recent
+        accepted scans. Lost when the pose is too uncertain, or when no correction was accepted for
+        ``tracking.lost_after_s`` while the health stayed under ``tracking.lost_min_health`` (and the
+        explained share under ``tracking.lost_max_explained``)."""
+        tp = self.params.tracking
+        accepted = res.status in _ACCEPTED
+        if accepted or self._last_accept_t is None:
+            self._last_accept_t = res.t
+        typical = self._typical_explained
+        health = res.explained / typical if typical > 0 else math.nan
+        if accepted and math.isfinite(res.explained) and not (health < tp.lost_min_health):
+            a = 1.0 / tp.health_window_scans
+            self._typical_explained = res.explained if not typical > 0 else (1 - a) * typical + a * res.explained
+        sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(res.cov[:2, :2])[-1]), 0.0))
+        sig_th = math.sqrt(max(float(res.cov[2, 2]), 0.0))
+        too_uncertain = sig_xy > tp.lost_sigma_xy_m or sig_th > tp.lost_sigma_theta_rad
+        unexplained = (
+            not accepted
+            and res.t - self._last_accept_t >= tp.lost_after_s
+            and res.n_scan_vectors >= self.params.estimation.min_matches
+            and health < tp.lost_min_health
+            and res.explained < tp.lost_max_explained
+        )
+        if accepted and not too_uncertain and not (health < tp.lost_min_health):
+            self.lost = False
+        elif too_uncertain or unexplained:
+            self.lost = True
+        if self.lost and not accepted:
+            why = "pose too uncertain" if too_uncertain else "the map explains too little of the scans"
+            return dataclasses.replace(res, status=Status.LOST, reason=f"{why}; {res.reason}".rstrip("; "))
+        return res
+
+
+def _interp_odom(hist, t: float) -> tuple[float, float, float]:
+    """Odometry pose at ``t`` from a time-ordered history (held at its ends)."""
+    if t <= hist[0][0]:
+        return hist[0][1]
+    if t >= hist[-1][0]:
+        return hist[-1][1]
+    for (ta, a), (tb, b) in itertools.pairwise(hist):
+        if ta <= t <= tb:
+            if tb <= ta:
+                return b
+            u = (t - ta) / (tb - ta)
+            dth = math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
+            return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * dth)
+    return hist[-1][1]
 
 
 def iter_localizer(

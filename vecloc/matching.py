@@ -55,8 +55,14 @@ def candidate_box(
     max_range_m: float,
     fov_min_rad: float = -math.pi / 2,
     fov_max_rad: float = math.pi / 2,
+    grow_x_m: float = 0.0,
+    grow_y_m: float = 0.0,
+    grow_phi_rad: float = 0.0,
 ) -> np.ndarray:
     """psi_G: (xmin, ymin, xmax, ymax) [m] in the map frame.
+
+    ``grow_*`` add to the odometry error bounds delta_x, delta_y, delta_phi (the tracker widens
+    the region with its predicted uncertainty).
 
     psi_L is the bounding rectangle of the sensing sector (and the sensor origin) in the robot
     frame, grown by delta_x and delta_y; its corners are rotated by the predicted heading +-
@@ -65,9 +71,9 @@ def candidate_box(
     """
     return _candidate_box(
         np.asarray(pose_xyt, np.float64),
-        params.odom_error_x_m,
-        params.odom_error_y_m,
-        params.odom_error_phi_rad,
+        params.odom_error_x_m + grow_x_m,
+        params.odom_error_y_m + grow_y_m,
+        min(params.odom_error_phi_rad + grow_phi_rad, math.pi),
         float(max_range_m),
         float(fov_min_rad),
         float(fov_max_rad),

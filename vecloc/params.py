@@ -166,12 +166,12 @@ class EstimationParams(_Validated):
     )
     model_sigma_theta_rad: float = _p(0.006, "rad", 0.0, 0.5, "heading counterpart of model_sigma_xy_m", 0.0005)
     consensus_scans: int = _p(
-        2,
+        3,
         "scans",
         0,
         20,
-        "a correction that fails the checks is accepted when this many consecutive scans agree on it "
-        "(the prediction was wrong, not the scans); 0: never",
+        "a correction that fails the checks is accepted when this many consecutive scans agree on it and the map "
+        "explains the scan better there than at the prediction (the prediction was wrong, not the scans); 0: never",
         1,
     )
     consensus_m: float = _p(0.15, "m", 0.0, 5.0, "position agreement of consecutive corrections for consensus", 0.01)
@@ -238,8 +238,24 @@ class TrackingParams(_Validated):
         "lost when no correction was accepted for this long while the map explains too little of the scans",
         0.1,
     )
-    lost_min_explained: float = _p(
-        0.3, "1", 0.0, 1.0, "share of scan points the map must explain at the pose for it not to be lost", 0.01
+    lost_min_health: float = _p(
+        0.5,
+        "1",
+        0.0,
+        1.0,
+        "health: the share of scan points the map explains, over its recent typical value; lost below this",
+        0.01,
+    )
+    lost_max_explained: float = _p(
+        0.25,
+        "1",
+        0.0,
+        1.0,
+        "and lost only while the map explains less than this share of the scan (maps made from data have gaps)",
+        0.01,
+    )
+    health_window_scans: int = _p(
+        30, "scans", 1, 10000, "scans over which the typical explained share is averaged (accepted scans only)", 1
     )
 
 
