@@ -243,17 +243,58 @@ def _random_segments(rng, m, extent=100.0, max_len=8.0) -> np.ndarray:
     return np.hstack([p, p + length[:, None] * np.stack([np.cos(a), np.sin(a)], axis=1)])
 
 
-def test_candidate_pairs_equal_brute_force():
+def _segment_distances(seg: np.ndarray) -> np.ndarray:
+    """(M, M) distance between every two segments, brute force: 0 when they cross, else the
+    smallest end-point-to-segment distance."""
+
+    def point_seg(p, a, b):  # p (M, 1, 2) against segments a-b (1, M, 2)
+        d = b - a
+        t = np.clip(np.sum((p - a) * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-300), 0, 1)
+        return np.linalg.norm(a + t[..., None] * d - p, axis=-1)
+
+    a, b = seg[None, :, 0:2], seg[None, :, 2:4]
+    d = np.minimum.reduce(
+        [point_seg(seg[:, None, 0:2], a, b), point_seg(seg[:, None, 2:4], a, b)]
+    )  # end points of row i to segment j
+    d = np.minimum(d, d.T)
+    r = seg[:, None, 2:4] - seg[:, None, 0:2]
+    s = seg[None, :, 2:4] - seg[None, :, 0:2]
+    q = seg[None, :, 0:2] - seg[:, None, 0:2]
+    den = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (q[..., 0] * s[..., 1] - q[..., 1] * s[..., 0]) / den
+        w = (q[..., 0] * r[..., 1] - q[..., 1] * r[..., 0]) / den
+    cross = (den != 0) & (t >= 0) & (t <= 1) & (w >= 0) & (w <= 1)
+    return np.where(cross, 0.0, d)
+
+
+@pytest.mark.parametrize("tol", [0.05, 1.0])
+def test_candidate_pairs_equal_brute_force(tol):
     rng = np.random.default_rng(3)
     seg = _random_segments(rng, 600, extent=60.0)
-    tol = 0.05
-    got = {tuple(p) for p in mapclean.candidate_pairs(seg, tol).tolist()}
-    lo = np.minimum(seg[:, :2], seg[:, 2:]) - tol
-    hi = np.maximum(seg[:, :2], seg[:, 2:]) + tol
-    ov = (lo[:, None, 0] <= hi[None, :, 0]) & (lo[None, :, 0] <= hi[:, None, 0])
-    ov &= (lo[:, None, 1] <= hi[None, :, 1]) & (lo[None, :, 1] <= hi[:, None, 1])
-    i, j = np.nonzero(np.triu(ov, 1))
-    assert got == set(zip(i.tolist(), j.tolist()))
+    seg = np.vstack([seg, [[0, 0, 60, 60], [0, 60, 60, 0], [0, 30, 60, 30.5]]])  # long lines across everything
+    got = mapclean.candidate_pairs(seg, tol)
+    assert np.array_equal(got, np.unique(got, axis=0))  # sorted, each pair once
+    i, j = np.nonzero(np.triu(_segment_distances(seg) <= tol, 1))
+    assert {tuple(p) for p in got.tolist()} == set(zip(i.tolist(), j.tolist()))
+
+
+def test_candidate_pairs_of_long_lines_over_many_short_ones_stay_few():
+    """Issue 13, item 6: 300 long diagonals over short lines made k(k-1)/2 pairs in every grid cell
+    (313 million at this size): only the pairs that really touch are made now."""
+    rng = np.random.default_rng(5)
+    short = _random_segments(rng, 20_000, extent=300.0, max_len=0.8)
+    diag = np.column_stack([np.zeros(300), rng.uniform(0, 300, 300), np.full(300, 300.0), rng.uniform(0, 300, 300)])
+    seg = np.vstack([short, diag])
+    pairs = mapclean.candidate_pairs(seg, 0.02)
+    # pairs are the true near pairs: every one within the tolerance, a few per long line
+    sub = pairs[(pairs[:, 1] >= 20_000) & (pairs[:, 0] < 20_000)]
+    assert 0 < sub.shape[0] < 300 * 300
+    for i, j in sub[:: max(1, sub.shape[0] // 200)].tolist():
+        assert _segment_distances(seg[[i, j]])[0, 1] <= 0.02
+    assert pairs.shape[0] < 20 * seg.shape[0]
+    with pytest.raises(MapError, match="pairs of crossing or touching vectors"):
+        mapclean.candidate_pairs(seg, 0.02, max_pairs=100)
 
 
 def test_grid_index_queries_equal_brute_force():

@@ -42,6 +42,7 @@ __all__ = [
     "line_crossings",
     "loop_signed_areas",
     "merge_collinear",
+    "merge_collinear_groups",
     "orient_from_seeds",
     "orient_outlines",
     "points_in_polygon",
@@ -173,48 +174,200 @@ def _ray_distances(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg: np.ndarray) 
     return np.where(ok, s, np.inf)
 
 
-# -- candidate pairs (segments whose tolerance boxes overlap) ------------------------------------
+# -- candidate pairs (segments that come within a tolerance of each other) -----------------------
+#: more pairs of touching or crossing vectors than this is no floor plan (hatching, text, a point
+#: cloud drawn as lines): clean-up refuses such a map instead of running out of memory
+MAX_PAIRS = 5_000_000
+_MAX_CELLS_PER_AXIS = 2048
+
+
 @nb.njit(cache=True)
-def _cell_pairs(cell_start, cell_items, bbox):
-    n_cells = cell_start.shape[0] - 1
-    total = 0
-    for c in range(n_cells):
-        k = cell_start[c + 1] - cell_start[c]
-        total += k * (k - 1) // 2
-    out = np.empty((total, 2), np.int64)
+def _cell_of(v, o, cell, n):
+    i = int(np.floor((v - o) / cell))
+    if i < 0:
+        return 0
+    if i >= n:
+        return n - 1
+    return i
+
+
+@nb.njit(cache=True)
+def _register(seg, lo, cell, nx, ny, grow, fill, cell_start, items):
+    """Cells (ids j * nx + i) the capsule of radius ``grow`` around each segment meets (a superset).
+
+    Walks the segment along its major axis one cell column (or row) at a time, so a long segment
+    is registered in O(length / cell) cells, not in every cell of its bounding box. With
+    ``fill`` False only counts cells into ``cell_start[c + 1]``; with ``fill`` True writes ``items``.
+    """
+    # a capsule point q in this column is within grow of a segment point s at most grow away in x,
+    # so q.y is within grow + |slope| * grow <= 2 grow (|slope| <= 1) of the column's y range
+    g = 2.0 * grow
+    for s in range(seg.shape[0]):
+        x1, y1, x2, y2 = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3]
+        steep = abs(y2 - y1) > abs(x2 - x1)
+        if steep:  # walk rows: swap the roles of x and y
+            x1, y1, x2, y2 = y1, x1, y2, x2
+        if x2 < x1:
+            x1, y1, x2, y2 = x2, y2, x1, y1
+        slope = (y2 - y1) / (x2 - x1) if x2 > x1 else 0.0
+        o_a, o_b = (lo[1], lo[0]) if steep else (lo[0], lo[1])
+        n_a, n_b = (ny, nx) if steep else (nx, ny)
+        a0 = _cell_of(x1 - grow, o_a, cell, n_a)
+        a1 = _cell_of(x2 + grow, o_a, cell, n_a)
+        for a in range(a0, a1 + 1):
+            xa = min(max(o_a + a * cell, x1), x2)
+            xb = min(max(o_a + (a + 1) * cell, x1), x2)
+            ya = y1 + slope * (xa - x1)
+            yb = y1 + slope * (xb - x1)
+            b0 = _cell_of(min(ya, yb) - g, o_b, cell, n_b)
+            b1 = _cell_of(max(ya, yb) + g, o_b, cell, n_b)
+            for b in range(b0, b1 + 1):
+                c = a * nx + b if steep else b * nx + a
+                if fill:
+                    items[cell_start[c]] = s
+                    cell_start[c] += 1
+                else:
+                    cell_start[c + 1] += 1
+
+
+@nb.njit(cache=True)
+def _point_seg_d2(px, py, ax, ay, bx, by):
+    """Squared distance from point p to segment a-b, and the parameter of the nearest point."""
+    dx, dy = bx - ax, by - ay
+    dd = dx * dx + dy * dy
+    t = 0.0
+    if dd > 0.0:
+        t = min(max(((px - ax) * dx + (py - ay) * dy) / dd, 0.0), 1.0)
+    ex, ey = ax + t * dx - px, ay + t * dy - py
+    return ex * ex + ey * ey, t
+
+
+@nb.njit(cache=True)
+def _near_point(seg, i, j):
+    """Squared distance between segments i and j, and a point of segment i nearest to j.
+
+    Deterministic in (i, j): every grid cell that holds both computes the same point.
+    """
+    ax, ay, bx, by = seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3]
+    cx, cy, ex, ey = seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3]
+    rx, ry, sx, sy = bx - ax, by - ay, ex - cx, ey - cy
+    den = rx * sy - ry * sx
+    if den != 0.0:
+        qx, qy = cx - ax, cy - ay
+        t = (qx * sy - qy * sx) / den
+        w = (qx * ry - qy * rx) / den
+        if 0.0 <= t <= 1.0 and 0.0 <= w <= 1.0:
+            return 0.0, ax + t * rx, ay + t * ry
+    best, px, py = np.inf, ax, ay
+    d, _ = _point_seg_d2(ax, ay, cx, cy, ex, ey)
+    if d < best:
+        best, px, py = d, ax, ay
+    d, _ = _point_seg_d2(bx, by, cx, cy, ex, ey)
+    if d < best:
+        best, px, py = d, bx, by
+    d, t = _point_seg_d2(cx, cy, ax, ay, bx, by)
+    if d < best:
+        best, px, py = d, ax + t * rx, ay + t * ry
+    d, t = _point_seg_d2(ex, ey, ax, ay, bx, by)
+    if d < best:
+        best, px, py = d, ax + t * rx, ay + t * ry
+    return best, px, py
+
+
+@nb.njit(cache=True)
+def _cell_pairs(seg, bbox, lo, cell, nx, ny, cell_start, cell_items, tol, out):
+    """Pairs i < j within ``tol`` of each other, each found once: in the cell that holds the point
+    of i nearest to j. Inside a cell, a sweep over the boxes' x ranges skips far pairs, so a
+    crowded cell costs about its overlapping pairs, not k(k-1)/2. With ``out`` of length 0 only
+    counts. Returns the number of pairs."""
+    tol2 = tol * tol
     n = 0
-    for c in range(n_cells):
+    cap = out.shape[0]
+    for c in range(nx * ny):
         a0 = cell_start[c]
         a1 = cell_start[c + 1]
-        for p in range(a0, a1):
-            i = cell_items[p]
-            for q in range(p + 1, a1):
-                j = cell_items[q]
-                if bbox[i, 2] >= bbox[j, 0] and bbox[j, 2] >= bbox[i, 0]:
-                    if bbox[i, 3] >= bbox[j, 1] and bbox[j, 3] >= bbox[i, 1]:
-                        if i < j:
-                            out[n, 0] = i
-                            out[n, 1] = j
-                        else:
-                            out[n, 0] = j
-                            out[n, 1] = i
-                        n += 1
-    return out[:n]
+        if a1 - a0 < 2:
+            continue
+        ids = cell_items[a0:a1]
+        order = np.argsort(bbox[ids, 0])
+        ids = ids[order]
+        k = ids.shape[0]
+        cx = c % nx
+        cy = c // nx
+        for p in range(k):
+            i0 = ids[p]
+            for q in range(p + 1, k):
+                j0 = ids[q]
+                if bbox[j0, 0] > bbox[i0, 2] + tol:
+                    break  # sorted by x min: no later box reaches back to i0
+                if bbox[j0, 1] > bbox[i0, 3] + tol or bbox[i0, 1] > bbox[j0, 3] + tol:
+                    continue
+                if bbox[i0, 0] > bbox[j0, 2] + tol:
+                    continue
+                i, j = (i0, j0) if i0 < j0 else (j0, i0)
+                d2, px, py = _near_point(seg, i, j)
+                if d2 > tol2:
+                    continue
+                if _cell_of(px, lo[0], cell, nx) != cx or _cell_of(py, lo[1], cell, ny) != cy:
+                    continue  # this pair is reported in another cell
+                if n < cap:
+                    out[n, 0] = i
+                    out[n, 1] = j
+                n += 1
+    return n
 
 
-def candidate_pairs(segments: np.ndarray, tol_m: float) -> np.ndarray:
-    """(P, 2) index pairs ``i < j`` of segments whose bounding boxes, grown by ``tol_m``, overlap."""
-    seg = _as_segments(segments)
-    if seg.shape[0] < 2:
+def candidate_pairs(segments: np.ndarray, tol_m: float, *, max_pairs: int = MAX_PAIRS) -> np.ndarray:
+    """(P, 2) index pairs ``i < j`` (sorted) of segments that come within ``tol_m`` of each other
+    (they cross or touch, or an end point of one is that close to the other).
+
+    Time and memory grow with the number of segments, their length in grid cells and the number
+    of pairs found, never with the square of a cell's population: a map with a few long lines
+    across many short ones stays near-linear. More than ``max_pairs`` pairs raise :class:`MapError`.
+    """
+    seg = np.ascontiguousarray(_as_segments(segments))
+    m = seg.shape[0]
+    if m < 2:
         return np.zeros((0, 2), np.int64)
-    lo = np.minimum(seg[:, 0:2], seg[:, 2:4]) - tol_m
-    hi = np.maximum(seg[:, 0:2], seg[:, 2:4]) + tol_m
-    index = build_grid_index(lo, hi)  # the grown box as a segment from corner to corner
-    pairs = _cell_pairs(index.cell_start, index.cell_items, index.seg_bbox)
-    if pairs.shape[0] == 0:
-        return pairs
-    key = np.unique(pairs[:, 0] * seg.shape[0] + pairs[:, 1])
-    return np.stack([key // seg.shape[0], key % seg.shape[0]], axis=1)
+    if not np.isfinite(seg).all():
+        raise MapError("candidate pairs need finite coordinates")
+    bbox = np.ascontiguousarray(np.hstack([np.minimum(seg[:, 0:2], seg[:, 2:4]), np.maximum(seg[:, 0:2], seg[:, 2:4])]))
+    lo = bbox[:, 0:2].min(axis=0)
+    hi = bbox[:, 2:4].max(axis=0)
+    scale = float(max(np.abs(lo).max(), np.abs(hi).max(), 1.0))
+    grow = float(tol_m) + 1e-9 * scale  # registration margin: rounding never puts a pair's point outside
+    lo = lo - 2.0 * grow
+    extent = np.maximum(hi - lo + 2.0 * grow, 1e-9)
+    lengths = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    cell = max(
+        float(np.median(lengths)),
+        float(np.sqrt(extent[0] * extent[1] * 2.0 / m)),
+        float(extent.max()) / _MAX_CELLS_PER_AXIS,
+        4.0 * grow,
+        1e-9,
+    )
+    nx = int(extent[0] // cell) + 1
+    ny = int(extent[1] // cell) + 1
+    cell_start = np.zeros(nx * ny + 1, np.int64)
+    empty = np.zeros(0, np.int64)
+    _register(seg, lo, cell, nx, ny, grow, False, cell_start, empty)
+    cell_start = np.cumsum(cell_start)
+    fill = cell_start[:-1].copy()
+    items = np.empty(int(cell_start[-1]), np.int64)
+    fill_start = np.concatenate([fill, cell_start[-1:]])
+    _register(seg, lo, cell, nx, ny, grow, True, fill_start, items)
+    n = _cell_pairs(seg, bbox, lo, cell, nx, ny, cell_start, items, float(tol_m), np.zeros((0, 2), np.int64))
+    if n > max_pairs:
+        raise MapError(
+            f"{n:,} pairs of crossing or touching vectors, more than clean-up handles ({max_pairs:,}): "
+            "this is no floor plan (hatching, text, a point cloud?); keep only the wall layers"
+        )
+    out = np.empty((n, 2), np.int64)
+    _cell_pairs(seg, bbox, lo, cell, nx, ny, cell_start, items, float(tol_m), out)
+    if n == 0:
+        return out
+    key = np.sort(out[:, 0] * m + out[:, 1])
+    return np.stack([key // m, key % m], axis=1)
 
 
 # -- clean-up ------------------------------------------------------------------------------------
@@ -242,23 +395,24 @@ def _unit_dirs(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return d / np.maximum(length, 1e-300)[:, None], length
 
 
-def merge_collinear(
+def merge_collinear_groups(
     segments: np.ndarray, layer_ids: np.ndarray, dist_tol_m: float, angle_tol_rad: float
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Merge same-layer vectors that lie on one line, point the same way and overlap or touch.
 
     Touching vectors are merged only where nothing else meets them (the shared end point has no
     third end point within ``dist_tol_m``), so junctions and splits at intersections survive.
     A merged vector runs from the first start point to the last end point along the line; a
     group whose members would stray more than ``dist_tol_m`` from it is left alone.
-    Returns (segments, layer_ids, inputs merged, outputs made).
+    Returns (segments, layer_ids, origin, inputs merged, outputs made); ``origin[i]`` is the
+    output vector that holds input vector i.
     """
     seg = _as_segments(segments)
     ids = _layers(layer_ids, seg.shape[0])
     m = seg.shape[0]
-    pairs = candidate_pairs(seg, dist_tol_m)
+    pairs = candidate_pairs(seg, 2.0 * dist_tol_m)  # merged pairs are within sqrt(2) dist_tol_m
     if pairs.shape[0] == 0:
-        return seg, ids, 0, 0
+        return seg, ids, np.arange(m), 0, 0
     u, length = _unit_dirs(seg)
     i, j = pairs[:, 0], pairs[:, 1]
     ok = (ids[i] == ids[j]) & (np.einsum("ij,ij->i", u[i], u[j]) >= math.cos(angle_tol_rad))
@@ -292,7 +446,7 @@ def merge_collinear(
         keep = ~touch | plain
         i, j = i[keep], j[keep]
     if i.size == 0:
-        return seg, ids, 0, 0
+        return seg, ids, np.arange(m), 0, 0
     n_groups, group = connected_components(coo_matrix((np.ones(i.size), (i, j)), shape=(m, m)), directed=False)
     sizes = np.bincount(group, minlength=n_groups)
     multi = sizes[group] > 1
@@ -330,7 +484,19 @@ def merge_collinear(
     out_groups = np.flatnonzero(good)
     new_seg = np.vstack([seg[keep], np.hstack([start_pt[out_groups], end_pt[out_groups]])])
     new_ids = np.concatenate([ids[keep], ids[ref[out_groups]]]).astype(np.int32)
-    return new_seg, new_ids, int(merged_member.sum()), int(out_groups.size)
+    n_keep = int(np.count_nonzero(keep))
+    group_pos = np.full(n_groups, -1, np.int64)
+    group_pos[out_groups] = n_keep + np.arange(out_groups.size)
+    origin = np.where(keep, np.cumsum(keep) - 1, group_pos[group])
+    return new_seg, new_ids, origin, int(merged_member.sum()), int(out_groups.size)
+
+
+def merge_collinear(
+    segments: np.ndarray, layer_ids: np.ndarray, dist_tol_m: float, angle_tol_rad: float
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`merge_collinear_groups` without the origin: (segments, layer_ids, inputs merged, outputs made)."""
+    seg, ids, _, n_in, n_out = merge_collinear_groups(segments, layer_ids, dist_tol_m, angle_tol_rad)
+    return seg, ids, n_in, n_out
 
 
 def line_crossings(seg: np.ndarray, i: np.ndarray, j: np.ndarray):
@@ -359,7 +525,7 @@ def split_at_intersections(
     """
     seg = _as_segments(segments)
     ids = _layers(layer_ids, seg.shape[0])
-    pairs = candidate_pairs(seg, dist_tol_m)
+    pairs = candidate_pairs(seg, 2.0 * dist_tol_m)  # the crossing is within dist_tol_m of both
     if pairs.shape[0] == 0:
         return seg, ids, 0
     i, j = pairs[:, 0], pairs[:, 1]

@@ -237,43 +237,24 @@ class MatchingView:
 
 
 def _matching_view(vm: VectorMap) -> MatchingView:
-    from vecloc.mapclean import merge_collinear
+    from vecloc.mapclean import merge_collinear_groups
 
     m = len(vm)
     seg = vm.segments
     if m == 0:
         return MatchingView(vm, vm, np.zeros(0, np.int64), ())
-    merged_seg, _, n_in, _ = merge_collinear(seg, np.zeros(m, np.int32), 0.01, math.radians(1.0))
+    merged_seg, _, origin, n_in, _ = merge_collinear_groups(seg, np.zeros(m, np.int32), 0.01, math.radians(1.0))
+    view_map = vm
     if n_in == 0:
-        view_map = vm
         origin = np.arange(m, dtype=np.int64)
     else:
         view_map = VectorMap.from_segments(merged_seg, drop_invalid=True)
-        # every original lies on one merged vector: the candidate nearest its mid point, same direction
-        mids = 0.5 * (vm.start_xy + vm.end_xy)
-        origin = np.empty(m, np.int64)
-        u = view_map.unit_directions
-        for i in range(m):
-            cand = view_map.index.query_box(
-                np.array([mids[i, 0] - 0.02, mids[i, 1] - 0.02, mids[i, 0] + 0.02, mids[i, 1] + 0.02])
-            )
-            best, arg = np.inf, -1
-            for j in cand.tolist():
-                if u[j] @ vm.unit_directions[i] < 0.99:
-                    continue
-                a = view_map.start_xy[j]
-                d = view_map.end_xy[j] - a
-                lam = min(1.0, max(0.0, float((mids[i] - a) @ d / (d @ d))))
-                dist = float(np.hypot(*(a + lam * d - mids[i])))
-                if dist < best:
-                    best, arg = dist, j
-            origin[i] = arg
-        if (origin < 0).any():  # cannot happen for a merge of touching vectors; fall back safely
+        if len(view_map) != merged_seg.shape[0]:  # a merged vector fell on another one: no merge at all
             view_map, origin = vm, np.arange(m, dtype=np.int64)
     members: list[list[int]] = [[] for _ in range(len(view_map))]
     for i, j in enumerate(origin.tolist()):
         members[j].append(i)
-    return MatchingView(vm, view_map, origin, tuple(tuple(g) for g in members))
+    return MatchingView(vm, view_map, np.asarray(origin, np.int64), tuple(tuple(g) for g in members))
 
 
 def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
