@@ -20,6 +20,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     ext.add_argument("logs", nargs="+", type=Path, help="logs (CARMEN, ROS bag, LMS200 capture)")
     ext.set_defaults(func=_extract)
 
+    real = bsub.add_parser(
+        "real", help="the localizer on the real logs with a reference map (relation and keyframe error)"
+    )
+    real.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
+    real.add_argument("--data", type=Path, default=None, help="data folder (default: ../shared/data from here)")
+    real.add_argument(
+        "--no-odometry",
+        action="store_true",
+        help="only the runs with the odometry removed (and the raw-odometry floor)",
+    )
+    real.add_argument("--sets", nargs="+", default=None, help="only these reference sets (names in DATA/real/)")
+    real.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    real.set_defaults(func=_real)
+
     for name, quick in (("quick", True), ("paper", False)):
         q = bsub.add_parser(name, help=("small" if quick else "full") + " reproduction of the paper's experiments")
         q.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
@@ -64,6 +78,12 @@ def _extract(args: argparse.Namespace) -> int:
             f"(split-and-merge {np.median(t_sm) * 1e6:.1f} us)"
         )
     return 0
+
+
+def _real(args: argparse.Namespace) -> int:
+    from vecloc.bench.real import main
+
+    return main(args)
 
 
 def _paper(args: argparse.Namespace) -> int:
