@@ -7,6 +7,14 @@ variant 3B, configuration 74 / 77), acknowledges each good telegram with 0x06, a
 with 0x15 only and a foreign address with silence (TL 4.3, p. 24), and streams B0 scans at the
 mirror rate (one scan every 26.64 ms at 0.5 deg) from a built-in scene or a log.
 
+Scenes: :class:`FloorSource` (the default; ``maps/emulator-floor.json``), a room joined to a ring
+of corridors with the sensor driving a loop through it, and :class:`SceneSource` (the older
+10 m x 4 m room, ``maps/emulator-room.json``). Ranges come from the simulator's ray casting
+(:func:`vecloc.sim.raycast.raycast`). The scene's clock starts at the first scan measured, so the
+sensor is at the scene's ``START_POSE`` when a host starts streaming. ``on_scan`` is told about
+every scan telegram streamed (:class:`SentScan`: its time on the host's clock and the sensor pose
+it was measured at), which is how ``vecloc emulate-lms200 --truth`` writes the path it drove.
+
 Baud rates on a pty: termios speeds are not enforced on a pseudo-terminal (bytes pass at any
 setting), so the emulator keeps the rate the device is at, reads the rate the host set with
 ``tcgetattr`` on the slave, and when they differ it behaves as a real line would: bytes from the
@@ -43,11 +51,24 @@ from typing import Protocol
 
 import numpy as np
 
-from vecloc.errors import DeviceError
+from vecloc.errors import DeviceError, ParameterError
 from vecloc.lms200 import protocol as P
+from vecloc.params import _p, _Validated
+from vecloc.sim.raycast import raycast
+from vecloc.sim.simulate import _pose_on, _smooth_path
 from vecloc.vmap import VectorMap
 
-__all__ = ["EmulatorStats", "EmulatorTiming", "FaultRates", "LMS200Emulator", "LogSource", "SceneSource"]
+__all__ = [
+    "EmulatorStats",
+    "EmulatorTiming",
+    "FaultRates",
+    "FloorSource",
+    "LMS200Emulator",
+    "LogSource",
+    "RouteParams",
+    "SceneSource",
+    "SentScan",
+]
 
 log = logging.getLogger(__name__)
 
@@ -114,21 +135,30 @@ class EmulatorStats:
 
 
 class ScanSource(Protocol):
-    """What the emulator measures: ranges [m] (NaN = no return) for beam angles [rad] of scan ``k``."""
+    """What the emulator measures: ranges [m] (NaN = no return) for beam angles [rad] of scan ``k``
+    measured at scene time ``t_s`` [s]. A source that also has ``pose(t_s) -> (x, y, theta)`` tells
+    :class:`SentScan` where the sensor was."""
 
     def ranges(self, k: int, t_s: float, angles_rad: np.ndarray) -> np.ndarray: ...
 
 
-def _raycast(origin_xy: np.ndarray, dirs_xy: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
-    """Distance along each ray (N, 2) to the nearest segment (M, 2)-(M, 2); inf where none is hit."""
-    e = seg_b - seg_a  # (M, 2)
-    w = seg_a - origin_xy  # (M, 2)
-    den = dirs_xy[:, None, 0] * e[None, :, 1] - dirs_xy[:, None, 1] * e[None, :, 0]  # d x e
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den  # (w x e) / (d x e)
-        u = (w[None, :, 0] * dirs_xy[:, None, 1] - w[None, :, 1] * dirs_xy[:, None, 0]) / den  # (w x d) / (d x e)
-    hit = np.isfinite(t) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
-    return np.where(hit, t, np.inf).min(axis=1)
+@dataclass(frozen=True)
+class SentScan:
+    """One scan telegram the emulator streamed (given to ``on_scan``, from the emulator's thread).
+
+    ``t_wall_s`` is on the host's clock (``time.time()``) and is the time a driver stamps it with:
+    the moment its last byte reached the pty minus its wire time at the device's rate (the emulator
+    writes a telegram at once, as if its transmission had just ended; ``LMS200`` subtracts the wire
+    time from the arrival of the last byte). The scan was measured at that moment, at scene time
+    ``t_scene_s``, from ``pose_xyt`` (None for a source without poses). ``intact`` is False for a
+    telegram sent with a bad CRC (a driver drops it) or garbled by a baud-rate mismatch.
+    """
+
+    k: int
+    t_wall_s: float
+    t_scene_s: float
+    pose_xyt: tuple[float, float, float] | None
+    intact: bool
 
 
 class SceneSource:
@@ -155,8 +185,7 @@ class SceneSource:
             ((7.5, 1.5), (7, 1.5)),
             ((7, 1.5), (7, 1)),
         ]
-        self._a = np.array([w[0] for w in walls], dtype=np.float64)
-        self._b = np.array([w[1] for w in walls], dtype=np.float64)
+        self._segments = np.array([(*w[0], *w[1]) for w in walls], dtype=np.float64)
 
     #: the scene as a vector map (free space on the left of every vector): ``maps/emulator-room.json``
     MAP_SEGMENTS = (
@@ -189,10 +218,121 @@ class SceneSource:
         return (x, 2.0, 0.0)
 
     def ranges(self, k: int, t_s: float, angles_rad: np.ndarray) -> np.ndarray:
-        x, y, th = self.pose(t_s)
-        a = np.asarray(angles_rad) + th
-        r = _raycast(np.array([x, y]), np.column_stack([np.cos(a), np.sin(a)]), self._a, self._b)
+        r, _ = raycast(self.pose(t_s), angles_rad, self._segments, math.inf)
         return np.where(np.isfinite(r), r, np.nan)
+
+
+@dataclass(frozen=True)
+class RouteParams(_Validated):
+    """The drive through :class:`FloorSource` and its sensor's noise (the simulator's model)."""
+
+    speed_mps: float = _p(0.3, "m/s", 0.0, 2.0, "speed along the route (0: the sensor stands at the start)")
+    turn_rate_deg_s: float = _p(
+        45.0, "deg/s", 5.0, 180.0, "heading rate through the corners; corner radius = speed / rate"
+    )
+    range_noise_m: float = _p(0.01, "m", 0.0, 0.1, "standard deviation of the Gaussian range noise")
+    dropout_prob: float = _p(0.002, "1", 0.0, 0.5, "probability that a beam returns nothing")
+    seed: int = _p(0, "1", 0, 2**32 - 1, "seed of the range noise and dropouts")
+
+
+class FloorSource:
+    """The default built-in scene: a room joined to a ring of 2 m corridors, driven as a loop.
+
+    The room is 8 m x 6 m (x 0-8, y 0-6) with a 0.5 m pillar at (6.75, 4.25); corridor C1 leaves
+    its east wall (y 1-3) and runs 13 m east, C2 runs 9 m north (x 19-21), C3 runs 20 m back west
+    (y 10-12, a door recess at x 11-12 in its north wall), and C4 comes 4 m south (x 1-3) into the
+    room's north wall. The sensor starts at :attr:`START_POSE` (in the room, 2.5 m before the
+    corridor, facing it) and drives the corridors' centre lines: east down C1, left into C2, left
+    into C3, left into C4, left in the room, and on round, at ``speed_mps`` with every 90 deg
+    corner an arc at ``turn_rate_deg_s``. In C1, once out of the room (x 8-12.8 m) the LMS200 in
+    its 8 m mode sees only the corridor's two parallel walls. The map is the scene:
+    ``maps/emulator-floor.json`` (:meth:`vector_map`).
+    """
+
+    #: the walls as vectors with free space on their left (outline counter-clockwise, block and pillar clockwise)
+    MAP_SEGMENTS = (
+        # outline: room south and east walls, C1, C2, C3 (with its door recess), C4, room north and west walls
+        (0, 0, 8, 0),
+        (8, 0, 8, 1),
+        (8, 1, 21, 1),
+        (21, 1, 21, 12),
+        (21, 12, 12, 12),
+        (12, 12, 12, 12.3),
+        (12, 12.3, 11, 12.3),
+        (11, 12.3, 11, 12),
+        (11, 12, 1, 12),
+        (1, 12, 1, 6),
+        (1, 6, 0, 6),
+        (0, 6, 0, 0),
+        # the block inside the ring: room east wall, room north wall, C4 east, C3 south, C2 west, C1 north
+        (8, 3, 8, 6),
+        (8, 6, 3, 6),
+        (3, 6, 3, 10),
+        (3, 10, 19, 10),
+        (19, 10, 19, 3),
+        (19, 3, 8, 3),
+        # the pillar in the room
+        (6.5, 4, 6.5, 4.5),
+        (6.5, 4.5, 7, 4.5),
+        (7, 4.5, 7, 4),
+        (7, 4, 6.5, 4),
+    )
+    #: the route's corners [m]: it starts and ends at the start pose, so it closes on a straight
+    ROUTE_XY = ((5.5, 2.0), (20.0, 2.0), (20.0, 11.0), (2.0, 11.0), (2.0, 2.0), (5.5, 2.0))
+    #: where the sensor is at scene time 0: x [m], y [m], theta [rad] (``--init 5.5,2,0``)
+    START_POSE = (5.5, 2.0, 0.0)
+    #: the largest corner radius the route takes: half its shortest leg (3.5 m, into the start) [m]
+    MAX_CORNER_RADIUS_M = 1.75
+    #: ray casting reach [m]: beyond any wall of the floor; the device's measuring mode cuts it
+    MAX_RANGE_M = 80.0
+
+    def __init__(self, params: RouteParams | None = None) -> None:
+        self.params = params or RouteParams()
+        p = self.params
+        self.corner_radius_m = p.speed_mps / math.radians(p.turn_rate_deg_s)
+        if self.corner_radius_m > self.MAX_CORNER_RADIUS_M:
+            need = math.degrees(p.speed_mps / self.MAX_CORNER_RADIUS_M)
+            raise ParameterError(
+                f"at {p.speed_mps:g} m/s a turn rate of {p.turn_rate_deg_s:g} deg/s makes corners of radius "
+                f"{self.corner_radius_m:.2f} m, wider than the route's {self.MAX_CORNER_RADIUS_M} m: "
+                f"give a turn rate of at least {math.ceil(need)} deg/s"
+            )
+        self._pieces = _smooth_path(np.array(self.ROUTE_XY, dtype=np.float64), self.corner_radius_m)
+        self.route_length_m = float(self._pieces[-1].s0 + self._pieces[-1].length)
+        self._segments = np.array(self.MAP_SEGMENTS, dtype=np.float64)
+        self._rng = np.random.default_rng(p.seed)
+        raycast(self.START_POSE, np.zeros(1), self._segments, 1.0)  # load the compiled kernel now, not at scan 1
+
+    @property
+    def loop_s(self) -> float:
+        """Time for one loop of the route [s] (inf when standing)."""
+        return self.route_length_m / self.params.speed_mps if self.params.speed_mps > 0 else math.inf
+
+    @classmethod
+    def vector_map(cls) -> VectorMap:
+        """The scene's walls as a :class:`VectorMap` (what ``maps/emulator-floor.json`` holds)."""
+        return VectorMap.from_segments(
+            np.array(cls.MAP_SEGMENTS, float),
+            layer_names=("WALLS",),
+            meta={"source": "LMS200 emulator floor scene"},
+        )
+
+    def pose(self, t_s: float) -> tuple[float, float, float]:
+        """Sensor pose (x [m], y [m], theta [rad] in (-pi, pi]) at scene time ``t_s`` [s], looping."""
+        if self.params.speed_mps == 0.0:
+            return self.START_POSE
+        s = (self.params.speed_mps * t_s) % self.route_length_m
+        x, y, th = _pose_on(self._pieces, s)
+        return (float(x), float(y), math.atan2(math.sin(th), math.cos(th)))
+
+    def ranges(self, k: int, t_s: float, angles_rad: np.ndarray) -> np.ndarray:
+        p = self.params
+        r, _ = raycast(self.pose(t_s), angles_rad, self._segments, self.MAX_RANGE_M)
+        if p.range_noise_m > 0:
+            r = r + p.range_noise_m * self._rng.standard_normal(r.shape)
+        if p.dropout_prob > 0:
+            r[self._rng.random(r.shape) < p.dropout_prob] = np.inf
+        return np.where(np.isfinite(r) & (r > 0), r, np.nan)
 
 
 class LogSource:
@@ -254,6 +394,8 @@ class LMS200Emulator:
     ``link``: a path kept as a symbolic link to the current pty (needed for :meth:`unplug`, whose
     new pty gets a new name). ``units_mm`` / ``measuring_mode`` / ``realtime_indices``: the device's
     stored configuration at start. ``dazzle_beams``: beam indices reported dazzled in every scan.
+    ``source``: what it measures (default :class:`FloorSource`). ``on_scan``: called from the
+    emulator's thread with a :class:`SentScan` for each scan streamed; keep it short (append to a queue).
     """
 
     def __init__(
@@ -272,12 +414,14 @@ class LMS200Emulator:
         dazzle_beams: tuple[int, ...] = (),
         type_string: str = "LMS200;30106;V02.10 ",
         password: bytes = P.DEFAULT_PASSWORD,
+        on_scan: Callable[[SentScan], None] | None = None,
     ) -> None:
         if baud not in P.BAUD_CODES:
             raise DeviceError(f"the LMS200 talks at {sorted(P.BAUD_CODES)} Bd, not {baud}")
         if not 0 <= address <= 0x7F:
             raise DeviceError(f"device address must be 0-0x7F, got {address}")
-        self.source: ScanSource = source if source is not None else SceneSource()
+        self.source: ScanSource = source if source is not None else FloorSource()
+        self.on_scan = on_scan
         self.timing = timing or EmulatorTiming()
         self.faults = faults or FaultRates()
         self.link = Path(link) if link is not None else None
@@ -328,6 +472,7 @@ class LMS200Emulator:
         self._telegram_index = 0
         self._next_scan_t = 0.0
         self._t_start = 0.0
+        self._t_scene0: float | None = None  # monotonic time of the first scan measured: scene time 0
         self._deaf_until = 0.0  # power off / booting / silent: neither hears nor speaks
         self._boot_at: float | None = None  # when the 0x90 power-on telegram goes out
         self._replug_at: float | None = None
@@ -609,7 +754,7 @@ class LMS200Emulator:
         elif cmd == P.CMD_MODE and data:
             self._handle_mode(data, t_ack + tm.mode_change_s)
         elif cmd == P.CMD_SCAN and data[:1] == b"\x01":
-            self._reply(at, P.REPLY_SCAN, self._scan_data())
+            self._reply(at, P.REPLY_SCAN, self._scan_data(self._scene_time(time.monotonic())))
         elif cmd == P.CMD_STATUS:
             body = self.type_string.split(";")[-1].strip().encode("ascii")[:7].ljust(7, b" ")
             self._reply(at, 0xB1, body + bytes((self._mode,)) + bytes(152 - 8))
@@ -714,10 +859,22 @@ class LMS200Emulator:
     def _angles(self) -> np.ndarray:
         return P.variant_angles_rad(float(self._fov), self._res_cdeg / 100.0)
 
-    def _scan_data(self) -> bytes:
+    def _scene_time(self, t_mono: float) -> float:
+        """Scene time [s] of a measurement at monotonic time ``t_mono``; the first one is scene time 0."""
+        if self._t_scene0 is None:
+            self._t_scene0 = t_mono
+        return t_mono - self._t_scene0
+
+    def _scan_frame_bytes(self) -> int:
+        """Length of the next B0 scan telegram [bytes]: it does not depend on the ranges."""
+        n = self._angles().shape[0]
+        data = 2 + 2 * n + (2 if P.LmsConfig(bytes(self._config)).realtime_indices else 0)
+        return P.OVERHEAD + 2 + data  # frame + command + data + status
+
+    def _scan_data(self, t: float) -> bytes:
+        """The B0 data of scan ``self._scan_k`` measured at scene time ``t`` [s]."""
         cfg = P.LmsConfig(bytes(self._config))
         angles = self._angles()
-        t = time.monotonic() - self._t_start
         ranges = np.asarray(self.source.ranges(self._scan_k, t, angles), dtype=np.float64)
         if ranges.shape != angles.shape:
             raise DeviceError(f"scan source gave {ranges.shape} ranges for {angles.shape} beams")
@@ -751,7 +908,12 @@ class LMS200Emulator:
         if self._deaf(now) or (self.timing.pace_wire and self._wire_free > now + 1e-4):
             self.stats.scans_skipped += 1
             return
-        frame = bytearray(P.build_reply(P.REPLY_SCAN, self._scan_data(), address=0x80 | self.address))
+        # the telegram goes out at once, as if its transmission ended now: it was measured one wire time ago
+        wire = P.wire_time_s(self._scan_frame_bytes(), self._baud)
+        t_mono, t_wall = time.monotonic(), time.time()
+        t_scene = self._scene_time(t_mono - wire)
+        frame = bytearray(P.build_reply(P.REPLY_SCAN, self._scan_data(t_scene), address=0x80 | self.address))
+        k = self._scan_k
         self._scan_k += 1
         bad_crc = fake = False
         if self._pending["fake"] > 0:
@@ -781,6 +943,11 @@ class LMS200Emulator:
             frame[-1] ^= 0x5A
             self.stats.bad_crcs_sent += int(bad_crc)
             self.stats.fake_headers_sent += int(fake)
+        intact = not (bad_crc or fake) and self._host_baud() == self._baud
         self._emit(bytes(frame), now)
         self.stats.scans_sent += 1
         self.stats.telegrams_sent += 1
+        if self.on_scan is not None:
+            pose_at = getattr(self.source, "pose", None)
+            pose = tuple(float(v) for v in pose_at(t_scene)) if callable(pose_at) else None
+            self.on_scan(SentScan(k, t_wall - wire, t_scene, pose, intact))  # type: ignore[arg-type]
