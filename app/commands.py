@@ -4,13 +4,13 @@ vecloc serve                                   # corridor map, simulated trial o
 vecloc serve --log run.clf --map maps/corridor.dxf --params tuned.json
 vecloc serve --lms200 /dev/pts/5 --baud 500000 --map maps/corridor.dxf
 vecloc serve --measure                         # print latency / replay / live figures, no browser
+vecloc serve --host 0.0.0.0 --workspace trials  # other machines, with an access token; paths inside trials/
 vecloc export --log run.clf --map maps/corridor.dxf --out static/run.html
 """
 
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import logging
 import math
 import signal
@@ -43,7 +43,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Start the dashboard (a viser server). With no source it opens the corridor map and a "
         "simulated trial replaying on a loop.",
     )
-    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="interface to bind (default 127.0.0.1: this machine only; any other asks for an access token)",
+    )
     p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
     p.add_argument("--map", dest="map_path", help="map file (DXF or JSON)")
     p.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
@@ -57,7 +61,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("--max-scans", type=int, help="limit the simulated trial to this many scans")
-    p.add_argument("--record-dir", default="recordings", help="where live recordings go (default recordings/)")
+    p.add_argument(
+        "--record-dir",
+        default="recordings",
+        help="where live recordings go, inside the workspace (default recordings/)",
+    )
+    p.add_argument(
+        "--workspace",
+        default=None,
+        help="the folder that paths typed in the browser may name (default: the current folder); "
+        "other files come in by upload and go out by download",
+    )
+    p.add_argument(
+        "--no-token",
+        action="store_true",
+        help="serve another interface without an access token (anyone who reaches the port controls the dashboard)",
+    )
     p.add_argument("--measure", action="store_true", help="measure latency, replay and live figures; print them")
     p.set_defaults(func=_serve)
 
@@ -110,15 +129,6 @@ def _check_host(host: str) -> None:
             s.bind((addr[0], 0))
     except OSError as err:
         raise ServeError(f"--host {host}: cannot listen there ({err.strerror})") from err
-    try:
-        loopback = ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = host == "localhost"
-    if not loopback:
-        log.warning(
-            "binding %s: the dashboard has no authentication; anyone who can reach this interface can control it",
-            host,
-        )
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -129,6 +139,18 @@ def _serve(args: argparse.Namespace) -> int:
     if not 0 <= args.port < 65536:
         raise ServeError(f"--port must be 0-65535 (0: any free port), got {args.port}")
     _check_host(args.host)
+    from app.security import is_loopback_host
+
+    loopback = is_loopback_host(args.host)
+    if not loopback and args.no_token:
+        log.warning(
+            "binding %s with --no-token: anyone who can reach this interface can control the dashboard "
+            "and read and write files in its workspace",
+            args.host,
+        )
+    workspace = Path(args.workspace or ".").expanduser()
+    if not workspace.is_dir():
+        raise ServeError(f"--workspace {args.workspace} is not a folder")
     for what, path in (("map", args.map_path), ("log", args.log_path), ("parameter file", args.params_path)):
         if path and not Path(path).is_file():
             raise ServeError(f"{what} {path} does not exist")
@@ -156,6 +178,8 @@ def _serve(args: argparse.Namespace) -> int:
         paused=args.paused,
         record_dir=args.record_dir,
         init_pose=args.init_pose,
+        workspace=str(workspace.resolve()),
+        require_token=not loopback and not args.no_token,
     )
     if args.measure:
         from app.measure import measure
@@ -168,7 +192,11 @@ def _serve(args: argparse.Namespace) -> int:
     dash.start()
     if args.port and dash.server.get_port() != args.port:
         log.warning("port %d is in use; the dashboard took the next free one, %d", args.port, dash.server.get_port())
-    print(f"vecloc dashboard on http://{args.host}:{dash.server.get_port()}  (Ctrl-C to stop)", flush=True)
+    print(f"vecloc dashboard on {dash.url}  (Ctrl-C to stop)", flush=True)
+    if args.host in ("0.0.0.0", "::"):
+        token = f"?token={dash.token}" if dash.token else ""
+        print(f"    or http://127.0.0.1:{dash.server.get_port()}/{token}", flush=True)
+    print(f"workspace: {dash.workspace.root}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

@@ -14,7 +14,9 @@ with the log's time between frames. Outputs, next to each other:
 - ``index.html``: the list of the runs exported into that folder.
 
 Files are written to a temporary name first and renamed, so an interrupted export leaves nothing
-half-written; an existing output is kept unless ``overwrite``.
+half-written; an existing output is kept unless ``overwrite``, and an input (the log, the map, the
+parameter file) or a ``NAME.json`` that is not an export's sidecar is never replaced. The outputs
+name files by their names only, never by a local path, so a page can be published as it is.
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ import html
 import json
 import logging
 import math
+import os
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,8 +125,12 @@ def export_replay(
     overwrite: bool = False,
     progress: Callable[[float], None] | None = None,
     map_name: str = "",
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
 ) -> ExportResult:
-    """Run the localizer over ``replay`` and write ``out_html`` (+ ``.viser``, ``.json``, ``index.html``)."""
+    """Run the localizer over ``replay`` and write ``out_html`` (+ ``.viser``, ``.json``, ``index.html``).
+
+    ``inputs``: files the run was read from; an output that is one of them is refused, even with
+    ``overwrite``."""
     import viser
 
     from app.scene import SceneView
@@ -132,9 +139,16 @@ def export_replay(
     if out_html.suffix.lower() != ".html":
         raise OutputError(f"--out must end in .html, got {out_html}")
     out_viser, out_meta = out_html.with_suffix(".viser"), out_html.with_suffix(".json")
+    given = [Path(p) for p in inputs if p]
+    given += [Path(str(vm.meta[k])) for k in ("source",) if isinstance(vm.meta.get(k), str) and vm.meta[k]]
+    for p in (out_html, out_viser, out_meta, out_html.parent / "index.html"):
+        if any(_same_file(p, q) for q in given):
+            raise OutputError(f"{p} is one of the inputs of the export; choose another page name")
     for p in (out_html, out_viser, out_meta):
         if p.exists() and not overwrite:
             raise OutputError(f"{p} exists; pass --force to replace it")
+    if out_meta.exists() and not _is_sidecar(out_meta, out_html.name):
+        raise OutputError(f"{out_meta} exists and is not the sidecar of an export; choose another page name")
     try:
         out_html.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -193,9 +207,9 @@ def export_replay(
     page = embed(client, recording, f"vecloc: {replay.name}")
     meta = {
         "name": out_html.stem,
-        "source": replay.name,
-        "summary": replay.summary,
-        "map": map_name or str(vm.meta.get("source", "")),
+        "source": _no_path(replay.name, given),
+        "summary": _no_path(replay.summary, given),
+        "map": Path(map_name or str(vm.meta.get("source", ""))).name,
         "map_vectors": len(vm),
         "scans": n,
         "frames": n_frames,
@@ -218,6 +232,39 @@ def export_replay(
     if progress is not None:
         progress(1.0)
     return ExportResult(out_html, out_viser, out_meta, index, n, n_frames, meta["duration_s"], meta["html_bytes"])
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def _is_sidecar(path: Path, html_name: str) -> bool:
+    """Whether ``path`` is the ``NAME.json`` an export wrote for ``html_name``."""
+    try:
+        m = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(m, dict) and m.get("html") == html_name and "viser" in m and "params" in m
+
+
+def _no_path(text: str, files: list[Path]) -> str:
+    """``text`` with the local paths it may hold taken out: ``files`` by their names, their folders,
+    the current folder and the home folder dropped."""
+    out = str(text)
+    names = {str(f): f.name for f in files} | {str(f.resolve()): f.name for f in files}
+    for full in sorted(names, key=len, reverse=True):
+        if full not in (".", ""):
+            out = out.replace(full, names[full])
+    folders = {str(f.resolve().parent) for f in files} | {str(Path.cwd()), str(Path.home())}
+    for d in sorted(folders, key=len, reverse=True):
+        if len(d) > 1:
+            out = out.replace(d + os.sep, "")
+    return out
 
 
 def write_index(folder: str | Path) -> Path:
@@ -319,7 +366,8 @@ def export_from_args(args) -> int:
         max_scans=args.max_scans,
         overwrite=args.force,
         progress=progress,
-        map_name=str(args.map_path or replay.name),
+        map_name=Path(str(args.map_path or replay.name)).name,
+        inputs=[args.log_path, args.map_path, args.params_path],
     )
     print(
         f"\rexport: {res.n_frames} frames of {res.n_scans} scans ({res.duration_s:.1f} s) -> {res.html_path} "

@@ -9,7 +9,10 @@ The host app (the dashboard, or a test) creates the viser server and its scene, 
   and the current scan (called after every edit, undo and redo);
 - ``notify(title, body, level)``: a notification (level ``"info"``, ``"warning"`` or ``"error"``);
 - ``get_scan_result() -> StepResult | None``: the current scan's result, to show the effect of an
-  edit on matching (optional).
+  edit on matching (optional);
+- ``workspace``: where the *Path* and *Save as* boxes may point (:class:`app.security.Workspace`;
+  default: the current folder, and the built-in maps for reading). Other files come in by upload
+  and go out by download.
 
 The panel owns scene clicks (:meth:`viser.SceneApi.on_click`): the click ray is intersected with
 the z = 0 plane of the top-down map view [m]. A click selects the nearest vector unless a click
@@ -30,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from app import security
 from app.mapedit import (
     EditError,
     EditParams,
@@ -127,7 +131,13 @@ class MapEditorPanel:
         params: EditParams | None = None,
         order: float | None = None,
         pick_radius_px: float = 12.0,
+        workspace: security.Workspace | None = None,
     ) -> None:
+        if workspace is None:
+            from app.sources import MAPS_DIR
+
+            workspace = security.Workspace.at(Path.cwd(), read_only=[MAPS_DIR])
+        self.workspace = workspace
         self.server = server
         self._get_map = get_map
         self._set_map = set_map
@@ -179,7 +189,7 @@ class MapEditorPanel:
             self.gui_status = gui.add_markdown("")
             with gui.add_folder("Open map", expand_by_default=False):
                 self.gui_upload = gui.add_upload_button("Upload DXF or JSON", mime_type=".dxf,.json", icon=None)
-                self.gui_path = gui.add_text("Path", "", hint="a .dxf or .json file on the server")
+                self.gui_path = gui.add_text("Path", "", hint="a .dxf or .json file in the workspace")
                 self.gui_read_path = gui.add_button("Read path")
                 self.gui_layers = gui.add_text("Layers", "", hint="names or glob patterns, comma-separated; empty: all")
                 self.gui_exclude = gui.add_text("Exclude layers", "", hint="names or glob patterns, comma-separated")
@@ -220,7 +230,7 @@ class MapEditorPanel:
             with gui.add_folder("Warnings"):
                 self.gui_warnings = gui.add_markdown("")
             with gui.add_folder("Save"):
-                self.gui_save_path = gui.add_text("Save as", "", hint="a .dxf or .json path on the server")
+                self.gui_save_path = gui.add_text("Save as", "", hint="a .dxf or .json file in the workspace")
                 self.gui_confirm = gui.add_checkbox(
                     "Confirm overwrite", False, hint="needed to replace an existing file or the source file"
                 )
@@ -305,6 +315,7 @@ class MapEditorPanel:
         return run
 
     def _say(self, text: str, level: str = "info") -> None:
+        text = self.workspace.scrub(text)
         self.last_message = text
         if level != "info":
             self._notify("Map editor", text, level)
@@ -424,10 +435,11 @@ class MapEditorPanel:
         self._preview()
 
     def _read_path(self) -> None:
-        path = self.gui_path.value.strip()
-        if not path:
+        text = self.gui_path.value.strip()
+        if not text:
             raise EditError("type the path of a .dxf or .json file first")
-        self._import_bytes, self._import_name, self._import_path = None, Path(path).name, path
+        path = self.workspace.read_path(text, "map file", (".dxf", ".json"))
+        self._import_bytes, self._import_name, self._import_path = None, path.name, str(path)
         self._preview()
 
     def import_options(self) -> ImportOptions:
@@ -472,13 +484,14 @@ class MapEditorPanel:
 
     # -- output ---------------------------------------------------------------------------------
     def _save(self) -> None:
-        path = self.gui_save_path.value.strip()
-        if not path:
+        text = self.gui_save_path.value.strip()
+        if not text:
             raise EditError("type a path to save to (.dxf or .json)")
+        path = self.workspace.write_path(text, "save as", (".dxf", ".json"))
         self._sync()
         out = self.editor.save(path, confirm=bool(self.gui_confirm.value))
         self.gui_confirm.value = False
-        self.last_message = f"saved {len(self.editor.map)} vectors to {out}"
+        self.last_message = f"saved {len(self.editor.map)} vectors to {self.workspace.shown(out)}"
         self._notify("Map editor", self.last_message, "info")
         self._refresh_status()
 
@@ -653,7 +666,7 @@ class MapEditorPanel:
         if self._import_bytes is None and self._import_path is None:
             return
         vm = self.preview
-        src = self._import_name if self._import_path is None else self._import_path
+        src = self._import_name if self._import_path is None else self.workspace.shown(self._import_path)
         if vm is None:
             self.gui_import_info.content = f"`{src}`: not read (see the notification)"
             return

@@ -4,6 +4,10 @@ GUI callbacks only change the state (and redraw at once when a parameter or the 
 one loop thread advances the source, redraws the scene, and refreshes plots and the status line.
 Every browser that connects sees the same scene and GUI. Known errors (a bad file, a port that
 does not open) become notifications; the server keeps running.
+
+Paths typed in the browser are resolved inside the workspace (:class:`app.security.Workspace`);
+connections are checked before viser sees them (:class:`app.security.AccessPolicy`): see
+docs/security.md.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from app import sources
+from app import security, sources
 from app.plots import Plots
 from app.scene import LAYERS, SceneView
 from app.state import SPEEDS, AppState, Frame
@@ -57,9 +61,12 @@ class DashboardConfig:
     baud: int = 500000
     speed: float = 1.0
     paused: bool = False
-    record_dir: str = "recordings"
-    export_dir: str = "static"
+    record_dir: str = "recordings"  # relative: inside the workspace
+    export_dir: str = "static"  # relative: inside the workspace
     init_pose: tuple[float, float, float] | None = None  # live and log sources start here when given
+    workspace: str | None = None  # the folder paths typed in the browser resolve in (None: the current one)
+    require_token: bool | None = None  # None: when the host is not the loopback
+    token: str | None = None  # the access token (None: a random one when required)
 
 
 def _fmt_speed(x: float) -> str:
@@ -71,7 +78,24 @@ class Dashboard:
 
     def __init__(self, config: DashboardConfig | None = None) -> None:
         self.config = cfg = config or DashboardConfig()
-        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vecloc", verbose=False)
+        self.workspace = security.Workspace.at(
+            cfg.workspace or Path.cwd(),
+            read_only=[sources.MAPS_DIR],
+            extra_reads=[cfg.map_path, cfg.log_path, cfg.params_path],
+            extra_writes=[cfg.params_path],
+        )
+        loopback = security.is_loopback_host(cfg.host)
+        need_token = (not loopback) if cfg.require_token is None else cfg.require_token
+        self.token = (cfg.token or security.new_token()) if need_token else None
+        self.policy = security.AccessPolicy(self.token, loopback)
+        port = cfg.port or _free_port(cfg.host)
+        security.expect(self.policy, port)
+        try:
+            self.server = viser.ViserServer(host=cfg.host, port=port, label="vecloc", verbose=False)
+        except BaseException:
+            security.release(self.policy)
+            raise
+        security.bind(self.policy, self.server.get_port())
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.main_panel.dock_right()
         self.server.gui.set_panel_label("vecloc")
@@ -102,6 +126,7 @@ class Dashboard:
     def notify(self, title: str, body: str, level: str = "info") -> None:
         """A notification in every connected browser (``level``: info, warning, error)."""
         color = {"error": "red", "warning": "yellow", "info": "blue", "success": "green"}.get(level, "blue")
+        body = self.workspace.scrub(body)
         (log.error if level == "error" else log.info)("%s: %s", title, body)
         for client in list(self.server.get_clients().values()):
             try:
@@ -231,7 +256,9 @@ class Dashboard:
             self.gui_trial_speed = gui.add_slider("Robot speed [m/s]", min=0.1, max=2.0, step=0.05, initial_value=0.3)
             self.gui_trial_go = gui.add_button("Run trial")
         with gui.add_folder("Log replay"):
-            self.gui_log_path = gui.add_text("Log file", self.config.log_path or "")
+            self.gui_log_path = gui.add_text(
+                "Log file", self.config.log_path or "", hint="a path in the workspace; upload other files"
+            )
             self.gui_log_open = gui.add_button("Open log")
             self.gui_log_upload = gui.add_upload_button("Upload log", icon=None)
         with gui.add_folder("Live LMS200", expand_by_default=False):
@@ -240,17 +267,24 @@ class Dashboard:
             self.gui_connect = gui.add_button("Connect")
             self.gui_disconnect = gui.add_button("Disconnect")
             self.gui_record = gui.add_checkbox("Record", False, hint="write every received scan to a CARMEN log")
-            self.gui_record_path = gui.add_text("Record to", "", hint="empty: recordings/live-<time>.clf")
+            self.gui_record_path = gui.add_text(
+                "Record to", "", hint="a .clf file in the workspace; empty: recordings/live-<time>.clf"
+            )
         with gui.add_folder("Map"):
             options = [p.name for p in sorted(sources.MAPS_DIR.glob("*.dxf"))] + ["(file)"]
+            self._map_options = tuple(options)
             self.gui_map_choice = gui.add_dropdown("Built-in map", options, initial_value=options[0])
-            self.gui_map_path = gui.add_text("Map file", "", hint="DXF or JSON; used when 'Built-in map' is (file)")
+            self.gui_map_path = gui.add_text(
+                "Map file", "", hint="DXF or JSON in the workspace; used when 'Built-in map' is (file)"
+            )
             self.gui_map_layers = gui.add_text("DXF layers", "", hint="comma-separated; empty: every layer")
             self.gui_map_load = gui.add_button("Load map")
             self.gui_map_upload = gui.add_upload_button("Upload map")
             self.gui_map_info = gui.add_markdown("")
         with gui.add_folder("Export", expand_by_default=False):
-            self.gui_export_name = gui.add_text("Page name", "", hint="static/<name>.html; empty: from the source")
+            self.gui_export_name = gui.add_text(
+                "Page name", "", hint="letters, digits, - and _: static/<name>.html; empty: from the source"
+            )
             self.gui_export = gui.add_button("Export this run as a static page")
 
         @self.gui_trial_go.on_click
@@ -263,7 +297,7 @@ class Dashboard:
         @self.gui_log_open.on_click
         @g("Open log")
         def _(ev) -> None:
-            path = sources.check_file(self.gui_log_path.value.strip(), "log")
+            path = self.workspace.read_path(self.gui_log_path.value, "log file")
             self.open_replay(sources.load_replay(path), use_map=False)
 
         @self.gui_log_upload.on_upload
@@ -274,7 +308,11 @@ class Dashboard:
         @self.gui_connect.on_click
         @g("LMS200")
         def _(ev) -> None:
-            self.open_live(self.gui_port.value.strip(), int(self.gui_baud.value))
+            port = security.serial_port(self.gui_port.value, allowed=[self.config.lms200_port])
+            baud = str(self.gui_baud.value)
+            if baud not in _BAUDS:
+                raise VeclocError(f"baud rate must be one of {', '.join(_BAUDS)}")
+            self.open_live(port, int(baud))
 
         @self.gui_disconnect.on_click
         @g("LMS200")
@@ -294,7 +332,12 @@ class Dashboard:
         @g("Load map")
         def _(ev) -> None:
             choice = str(self.gui_map_choice.value)
-            path = self.gui_map_path.value.strip() if choice == "(file)" else str(sources.MAPS_DIR / choice)
+            if choice not in self._map_options:  # a browser can send any value
+                raise VeclocError("choose a built-in map from the list")
+            if choice == "(file)":
+                path = self.workspace.read_path(self.gui_map_path.value, "map file", (".dxf", ".json"))
+            else:
+                path = sources.MAPS_DIR / choice
             self.load_map_file(path, self._layers_option())
 
         @self.gui_map_upload.on_upload
@@ -332,7 +375,9 @@ class Dashboard:
                 for s in (s for s in specs if s.stage == stage):
                     self._param_inputs[(s.stage, s.name)] = self._param_input(s, values[s.stage][s.name])
         with gui.add_folder("Parameter files"):
-            self.gui_params_path = gui.add_text("File", self.config.params_path or "params.json")
+            self.gui_params_path = gui.add_text(
+                "File", self.config.params_path or "params.json", hint="a .json or .toml file in the workspace"
+            )
             self.gui_params_save = gui.add_button("Save")
             self.gui_params_load = gui.add_button("Load")
             self.gui_params_upload = gui.add_upload_button("Upload parameters")
@@ -352,21 +397,23 @@ class Dashboard:
         @self.gui_params_save.on_click
         @g("Save parameters")
         def _(ev) -> None:
-            p = self.state.save_params_file(self.gui_params_path.value.strip(), overwrite=True)
-            self.notify("Parameters", f"saved to {p}", "success")
+            path = self.workspace.write_path(self.gui_params_path.value, "parameter file", (".json",))
+            p = self.state.save_params_file(path, overwrite=True)
+            self.notify("Parameters", f"saved to {self.workspace.shown(p)}", "success")
 
         @self.gui_params_load.on_click
         @g("Load parameters")
         def _(ev) -> None:
-            self._apply_params(lambda: self.state.load_params_file(self.gui_params_path.value.strip()))
+            path = self.workspace.read_path(self.gui_params_path.value, "parameter file", (".json", ".toml"))
+            self._apply_params(lambda: self.state.load_params_file(path, quiet=True))
 
         @self.gui_params_upload.on_upload
         @g("Upload parameters")
         def _(ev) -> None:
             f = ev.target.value
-            path = self._upload_dir / (Path(f.name).name or "params.json")
+            path = self._upload_dir / security.safe_upload_name(f.name, "params.json")
             path.write_bytes(f.content)
-            self._apply_params(lambda: self.state.load_params_file(path))
+            self._apply_params(lambda: self.state.load_params_file(path, quiet=True))
 
         @self.gui_params_download.on_click
         @g("Download parameters")
@@ -477,7 +524,7 @@ class Dashboard:
     def _save_upload(self, ev) -> Path:
         """An uploaded file, kept in the server's upload folder under its own name."""
         f = ev.target.value
-        path = self._upload_dir / Path(f.name).name
+        path = self._upload_dir / security.safe_upload_name(f.name)
         path.write_bytes(f.content)
         return path
 
@@ -500,17 +547,21 @@ class Dashboard:
         if not on:
             if live is not None and live.recording:
                 p = live.stop_recording()
-                self.notify("Record", f"{live.recorded} scans written to {p}", "success")
+                self.notify("Record", f"{live.recorded} scans written to {self.workspace.shown(p)}", "success")
             return
-        if live is None:
+        try:
+            text = self.gui_record_path.value.strip()
+            # the path first: a refused one is refused whatever the source
+            path = self.workspace.write_path(text, "record to", (".clf",)) if text else None
+            if live is None:
+                raise VeclocError("recording needs a live source: connect the LMS200 first")
+            if path is None:
+                path = self._config_folder(self.config.record_dir) / time.strftime("live-%Y%m%d-%H%M%S.clf")
+        except VeclocError:
             self.gui_record.value = False
-            raise VeclocError("recording needs a live source: connect the LMS200 first")
-        path = self.gui_record_path.value.strip()
-        if not path:
-            Path(self.config.record_dir).mkdir(parents=True, exist_ok=True)
-            path = str(Path(self.config.record_dir) / time.strftime("live-%Y%m%d-%H%M%S.clf"))
+            raise
         p = live.start_recording(path)
-        self.notify("Record", f"recording to {p}")
+        self.notify("Record", f"recording to {self.workspace.shown(p)}")
 
     def load_map_file(self, path: str | Path, layers: list[str] | None = None) -> None:
         p = Path(path)
@@ -638,6 +689,7 @@ class Dashboard:
             with self._tabs.add_tab("Map editor"):
                 self.map_editor = mapedit_gui.MapEditorPanel(
                     self.server,
+                    workspace=self.workspace,
                     get_map=lambda: self.state.map,
                     set_map=self.set_map,
                     notify=self.notify,
@@ -694,6 +746,15 @@ class Dashboard:
         else:
             self.view.fit_camera(client)
 
+    def _config_folder(self, text: str) -> Path:
+        """A folder named in the configuration (the command line: trusted), relative to the workspace."""
+        p = self.workspace.root / text
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise VeclocError(f"cannot create the folder {self.workspace.shown(p)}: {err.strerror}") from err
+        return p
+
     def export_current(self, name: str = "") -> Path:
         """Export the run on screen as a static page (issue 8)."""
         from app.export import export_replay
@@ -701,14 +762,17 @@ class Dashboard:
         rep = self.state.replay
         if rep is None:
             raise VeclocError("only a replay can be exported (record the live run, then replay it)")
+        if name and _safe_name(name) != name:
+            raise VeclocError("page name: use letters, digits, '-' and '_' only")
         name = name or _safe_name(rep.name)
-        out = Path(self.config.export_dir) / f"{name}.html"
-        self.notify("Export", f"exporting {rep.name} to {out} ...")
+        out = self._config_folder(self.config.export_dir) / f"{name}.html"
+        shown = self.workspace.shown(out)
+        self.notify("Export", f"exporting {rep.name} to {shown} ...")
 
         def work() -> None:
             try:
                 export_replay(rep, self.state.map, self.state.params, out, overwrite=True)
-                self.notify("Export", f"wrote {out}", "success")
+                self.notify("Export", f"wrote {shown}", "success")
             except VeclocError as err:
                 self.notify("Export", str(err), "error")
 
@@ -721,6 +785,29 @@ class Dashboard:
             self._thread.join(5.0)
         self.state.close()
         self.server.stop()
+        security.release(self.policy)
+
+    @property
+    def url(self) -> str:
+        """The address to open (with the token when one is needed)."""
+        host = self.config.host
+        if host in ("0.0.0.0", "::", ""):
+            import socket
+
+            host = socket.gethostname()
+        if ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.server.get_port()}/" + (f"?token={self.token}" if self.token else "")
+
+
+def _free_port(host: str) -> int:
+    """A port free on ``host`` now (port 0 asked: the access policy is registered for it before viser binds)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.bind((host if host not in ("", "localhost") else "127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def _safe_name(text: str) -> str:

@@ -30,14 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from app.sources import LiveSource, Replay, odometry_in_map
-from vecloc.errors import VeclocError
+from vecloc.errors import ParameterError, VeclocError
 from vecloc.geometry import relative, wrap_angle
 from vecloc.localizer import Localizer, Status, StepResult, predict, process_scan
-from vecloc.params import LocalizerParams, load_params, save_params
+from vecloc.params import LocalizerParams, field_specs, load_params, save_params
 from vecloc.scan import Scan
 from vecloc.vmap import VectorMap
 
-__all__ = ["SPEEDS", "STATUS_NAMES", "AppState", "Frame", "Track"]
+__all__ = ["SPEEDS", "STATUS_NAMES", "AppState", "Frame", "Track", "load_params_quietly"]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +46,44 @@ SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 STATUS_NAMES = tuple(s.value for s in Status)
 _STATUS_CODE = {s: i for i, s in enumerate(Status)}
 TIMING_KEYS = ("extract", "match", "estimate", "total")
+
+
+def load_params_quietly(path: str | Path) -> LocalizerParams:
+    """A parameter file read so that no error quotes it: a file that is not a parameter set
+    (other sections, other names, values that are not numbers) gets one message naming nothing
+    in it, so the dashboard never shows a stranger what a file holds. Range errors (numbers of a
+    real parameter file) are reported as usual."""
+    import json
+    import tomllib
+
+    p = Path(path)
+    name = p.name
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ParameterError(f"cannot read parameter file {name}") from err
+    try:
+        text = raw.decode()
+        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (ValueError, UnicodeDecodeError):
+        raise ParameterError(
+            f"{name} is not a readable {'TOML' if p.suffix.lower() == '.toml' else 'JSON'} file"
+        ) from None
+    known: dict[str, set[str]] = {}
+    for s in field_specs():
+        known.setdefault(s.stage, set()).add(s.name)
+    ok = isinstance(data, dict) and all(
+        stage in known
+        and isinstance(values, dict)
+        and all(k in known[stage] and isinstance(v, bool | int | float) for k, v in values.items())
+        for stage, values in data.items()
+    )
+    if not ok:
+        raise ParameterError(
+            f"{name} is not a vecloc parameter file (sections {', '.join(known)} with the names of "
+            "'vecloc params show', numbers or true/false)"
+        )
+    return LocalizerParams.from_dict(data)
 
 
 class Track:
@@ -282,8 +320,9 @@ class AppState:
     def reset_params(self) -> Frame | None:
         return self.set_params(LocalizerParams())
 
-    def load_params_file(self, path: str | Path) -> Frame | None:
-        return self.set_params(load_params(path))
+    def load_params_file(self, path: str | Path, *, quiet: bool = False) -> Frame | None:
+        """Load a parameter file; ``quiet`` (a file named in the browser): an error never quotes the file."""
+        return self.set_params(load_params_quietly(path) if quiet else load_params(path))
 
     def save_params_file(self, path: str | Path, *, overwrite: bool = False) -> Path:
         save_params(self.params, path, overwrite=overwrite)

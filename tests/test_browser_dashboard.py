@@ -168,9 +168,9 @@ def test_page_scene_slider_and_status(server, browser):
 
     # a bad file is a notification; the server keeps running
     page.get_by_role("tab", name="Run").click()
-    _row(page, "Log file").locator("input").fill("/nonexistent/run.clf")
+    _row(page, "Log file").locator("input").fill("nonexistent/run.clf")
     page.get_by_role("button", name="Open log").click()
-    page.get_by_text("does not exist").first.wait_for(timeout=15_000)
+    page.get_by_text("there is no file nonexistent/run.clf in the workspace").first.wait_for(timeout=15_000)
     assert _status(page)[1] == 400
     assert errors == [] and errors2 == []
     page2.close()

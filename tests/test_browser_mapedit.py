@@ -113,6 +113,7 @@ def test_upload_click_flip_save(tmp_path):
     from playwright.sync_api import sync_playwright
 
     from app.mapedit_gui import MapEditorPanel
+    from app.security import Workspace
 
     t0 = time.monotonic()
     plan = tmp_path / "plan.dxf"
@@ -128,7 +129,9 @@ def test_upload_click_flip_save(tmp_path):
         server.scene.set_up_direction("+z")
         start = VectorMap.from_segments([[20, 20, 21, 20]])  # a placeholder map far from the plan
         host = Host(server, start)
-        panel = MapEditorPanel(server, get_map=host.get_map, set_map=host.set_map, notify=host.notify)
+        panel = MapEditorPanel(
+            server, get_map=host.get_map, set_map=host.set_map, notify=host.notify, workspace=Workspace.at(tmp_path)
+        )
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
             try:

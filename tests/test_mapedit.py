@@ -620,7 +620,10 @@ def test_panel_import_preview_apply_and_seed_by_click(panel):
 
 
 def test_panel_save_refuses_the_source_until_confirmed_and_download_needs_a_browser(panel, tmp_path):
+    from app.security import Workspace
+
     host = panel.host
+    panel.workspace = Workspace.at(tmp_path)  # the Path and Save as boxes resolve in there
     src = tmp_path / "room.json"
     me.save_edited(room_map(), src)
     panel.gui_path.value = str(src)
