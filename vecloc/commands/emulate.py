@@ -81,10 +81,10 @@ class _TruthCsv:
         self.path = path
         self.rows = 0
         self.existed = path.exists() or path.is_symlink()
-        if self.existed and not overwrite:
-            raise OutputError(f"{path} exists; pass --force to replace it")
         if self.existed and not path.is_file():
             raise OutputError(f"{path} is not a regular file; choose another --truth path")
+        if self.existed and not overwrite:
+            raise OutputError(f"{path} exists; pass --force to replace it")
         parent = path.parent if str(path.parent) else Path(".")
         if not parent.is_dir():
             raise OutputError(f"--truth folder {parent} does not exist")
