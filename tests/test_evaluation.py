@@ -288,3 +288,15 @@ def test_summaries_are_json_ready():
     ev = evaluate(np.array([0.0]), np.zeros((1, 3)), relations=(np.array([5.0]), np.array([6.0]), np.zeros((1, 3))))
     s = json_clean(ev.summary())
     assert s["relations"]["used"] == 0 and s["relations"]["trans_error_m"]["mean"] is None
+
+
+def test_relation_errors_split_by_duration():
+    t, p = _path(100)
+    t1, t2, delta = _relations(t, p, [(0, 2), (10, 12), (0, 99)])  # 0.2 s, 0.2 s, 9.9 s
+    delta = delta.copy()
+    delta[2] = compose(delta[2], (0.5, 0.0, 0.0))
+    split = relation_errors(t, p, t1, t2, delta).by_duration(5.0)
+    short, long_ = split["shorter_than_5s"], split["5s_or_longer"]
+    assert (short["relations"], long_["relations"]) == (2, 1)
+    assert short["trans_error_m_mean"] == pytest.approx(0.0, abs=1e-12)
+    assert long_["trans_error_m_mean"] == pytest.approx(0.5)

@@ -175,6 +175,20 @@ class RelationErrors:
             "rot_error_sq_deg2": {"mean": r2m, "std": r2s},
         }
 
+    def by_duration(self, split_s: float) -> dict:
+        """Mean errors of the relations shorter than ``split_s`` and of the others (a long relation,
+        a loop closure, weighs as much as a short one in the plain mean and usually dominates it)."""
+        d = self.t2_s - self.t1_s
+        out = {}
+        for key, m in ((f"shorter_than_{split_s:g}s", d < split_s), (f"{split_s:g}s_or_longer", d >= split_s)):
+            n = int(m.sum())
+            out[key] = {
+                "relations": n,
+                "trans_error_m_mean": float(self.trans_error_m[m].mean()) if n else float("nan"),
+                "rot_error_deg_mean": float(self.rot_error_deg[m].mean()) if n else float("nan"),
+            }
+        return out
+
 
 def relation_errors(
     est_t_s,

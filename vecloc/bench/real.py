@@ -52,6 +52,8 @@ STRUGGLE_STATUS_S = 2.0
 #: struggle windows closer than this are joined [s]
 STRUGGLE_GAP_S = 2.0
 LOST_M = 0.5
+#: relations are also summarised apart below and above this duration [s]
+RELATION_SPLIT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -248,6 +250,8 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
                 raise EstimationError(f"{ref.name} {run}: every pose is non-finite")
             ev = _score(traj, rel, truth, "none")
         s = ev.summary()
+        assert ev.relations is not None
+        s["relations_by_duration"] = ev.relations.by_duration(RELATION_SPLIT_S)
         if times is not None:
             s["nonfinite_poses_dropped"] = n_bad
         if traj.status is not None:
@@ -342,6 +346,22 @@ def _report(res: dict) -> str:
                 f"({_f(r['trans_error_m']['std'], 4)}) | {_f(r['rot_error_deg']['mean'], 3)} "
                 f"({_f(r['rot_error_deg']['std'], 3)}) | {_f(r['trans_error_sq_m2']['mean'], 4)} | "
                 f"{_f(r['rot_error_sq_deg2']['mean'], 3)} | {_f(r['trans_error_m']['median'], 4)} |"
+            )
+    lines += [
+        "",
+        f"The mean is dominated by the few long relations (loop closures). Split at {RELATION_SPLIT_S:g} s:",
+        "",
+        f"| set | run | relations < {RELATION_SPLIT_S:g} s | trans. / rot. mean | relations >= {RELATION_SPLIT_S:g} s "
+        "| trans. / rot. mean |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, info in res["sets"].items():
+        for run, s in info["runs"].items():
+            short, long_ = s["relations_by_duration"].values()
+            lines.append(
+                f"| {name} | {run} | {short['relations']} | {_f(short['trans_error_m_mean'], 4)} m / "
+                f"{_f(short['rot_error_deg_mean'], 3)} deg | {long_['relations']} | {_f(long_['trans_error_m_mean'], 4)} m"
+                f" / {_f(long_['rot_error_deg_mean'], 3)} deg |"
             )
     lines += [
         "",

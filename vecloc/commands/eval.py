@@ -39,12 +39,28 @@ def register(sub: argparse._SubParsersAction) -> None:
             "truth (--truth): mean, median, p95, max, lost count, share inside the reported 3 sigma."
         ),
     )
-    p.add_argument("--est", type=Path, default=None, help="trajectory: vecloc localize CSV, any t,x,y,theta CSV, TUM")
+    p.add_argument(
+        "--est",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="trajectory: vecloc localize CSV, any t,x,y,theta CSV, TUM",
+    )
     p.add_argument("--odometry", type=Path, default=None, metavar="LOG", help="score this log's raw odometry too")
-    p.add_argument("--scan-topic", default=None, help="ROS bags given to --odometry: the LaserScan topic")
-    p.add_argument("--odom-topic", default=None, help="ROS bags given to --odometry: the Odometry topic")
-    p.add_argument("--relations", type=Path, default=None, help="relation file: t1 t2 x y z roll pitch yaw per line")
-    p.add_argument("--truth", type=Path, default=None, help="map-frame truth: t,x,y,theta CSV or TUM")
+    p.add_argument(
+        "--scan-topic", default=None, metavar="TOPIC", help="ROS bags given to --odometry: the LaserScan topic"
+    )
+    p.add_argument(
+        "--odom-topic", default=None, metavar="TOPIC", help="ROS bags given to --odometry: the Odometry topic"
+    )
+    p.add_argument(
+        "--relations",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="relation file: t1 t2 x y z roll pitch yaw per line",
+    )
+    p.add_argument("--truth", type=Path, default=None, metavar="FILE", help="map-frame truth: t,x,y,theta CSV or TUM")
     p.add_argument(
         "--align",
         choices=("auto", *ALIGNMENTS),
@@ -56,6 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-dt",
         type=_positive,
         default=DEFAULT_MAX_DT_S,
+        metavar="S",
         help=f"pair times within this many seconds (default {DEFAULT_MAX_DT_S})",
     )
     p.add_argument(
