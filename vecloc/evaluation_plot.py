@@ -46,7 +46,7 @@ def _new(nrows: int, height: float, *, sharex: bool = True, ratios=None) -> tupl
     return fig, axes
 
 
-def _t0(*times: np.ndarray) -> float:
+def _t0(*times: np.ndarray | None) -> float:
     firsts = [float(np.min(t)) for t in times if t is not None and np.size(t)]
     return min(firsts) if firsts else 0.0
 

@@ -221,6 +221,7 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
     rel = read_relations(ref.relations)
     truth = read_trajectory(ref.keyframes)
     t_scans = np.array([s.t for s in scans])
+    runs_out: dict[str, dict] = {}
     info = {
         "log": str(ref.log),
         "map": str(ref.map),
@@ -233,7 +234,7 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
         "keyframes": len(truth),
         "relations": len(rel),
         "init": list(ref.init),
-        "runs": {},
+        "runs": runs_out,
     }
     keep: dict = {}
     for run in runs:
@@ -261,7 +262,7 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
         assert ev.absolute is not None
         s["struggles"] = struggles(ev.absolute, traj) if run != "raw_odometry" else []
         s["wall_time_s"] = time.perf_counter() - t_start
-        info["runs"][run] = s
+        runs_out[run] = s
         keep[run] = (traj, ev)
         log(f"{ref.name} {run} done in {s['wall_time_s']:.1f} s")
     return info, keep
