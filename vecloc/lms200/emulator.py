@@ -949,5 +949,8 @@ class LMS200Emulator:
         self.stats.telegrams_sent += 1
         if self.on_scan is not None:
             pose_at = getattr(self.source, "pose", None)
-            pose = tuple(float(v) for v in pose_at(t_scene)) if callable(pose_at) else None
-            self.on_scan(SentScan(k, t_wall - wire, t_scene, pose, intact))  # type: ignore[arg-type]
+            pose = None
+            if callable(pose_at):
+                x, y, th = pose_at(t_scene)
+                pose = (float(x), float(y), float(th))
+            self.on_scan(SentScan(k, t_wall - wire, t_scene, pose, intact))
