@@ -40,6 +40,9 @@ __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "pr
 
 #: scan points tested for the health score (a subsample: the share is what matters)
 _HEALTH_POINTS = 90
+#: heading hypotheses on each side of the prediction, at most
+_MAX_HEADING_STEPS = 4
+_ZERO_OFFSET = np.zeros(1)
 
 
 class Status(StrEnum):
@@ -159,6 +162,99 @@ def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return cov * np.outer(scale, scale)
 
 
+@nb.njit(cache=True)
+def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
+    """The heading offset in [-spread, spread] [rad] on which the most scan-vector length agrees
+    with candidate map directions (a kernel vote of every scan / map direction pair)."""
+    n_bins = 2 * math.ceil(spread / (kernel / 4.0)) + 1
+    res = 2.0 * spread / (n_bins - 1)
+    votes = np.zeros(n_bins)
+    for i in range(s_dir.shape[0]):
+        a = math.atan2(s_dir[i, 1], s_dir[i, 0]) + pose_theta
+        for p in range(cand.shape[0]):
+            j = cand[p]
+            d = math.atan2(m_dir[j, 1], m_dir[j, 0]) - a
+            d = math.atan2(math.sin(d), math.cos(d))
+            if abs(d) > spread + 3.0 * kernel:
+                continue
+            wgt = s_len[i] * min(m_len[j], s_len[i])
+            lo = max(0, int((d - 3.0 * kernel + spread) / res))
+            hi = min(n_bins - 1, int((d + 3.0 * kernel + spread) / res) + 1)
+            for b in range(lo, hi + 1):
+                u = (-spread + b * res - d) / kernel
+                votes[b] += wgt * math.exp(-0.5 * u * u)
+    best = 0
+    for b in range(n_bins):
+        if votes[b] > votes[best]:
+            best = b
+    return -spread + best * res
+
+
+def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams, pose_pred, mm, cand):
+    """Heading hypotheses [rad] about the prediction, and the heading variance left within each.
+
+    While gate_sigma std-devs of heading move the scan's far end points (90th percentile of range)
+    by less than the distance gate, one hypothesis with a gate widened by the heading term suffices.
+    Beyond that, one wide gate would pair clutter with walls: the heading the scan's and the map's
+    vector directions agree on best (a vote within the uncertainty) becomes a second hypothesis,
+    and both are matched with a gate as tight as one distance gate of end-point motion.
+    """
+    k = mp.gate_sigma
+    if k <= 0 or var_theta <= 0 or len(vectors) == 0:
+        return _ZERO_OFFSET, var_theta
+    r = np.sqrt(np.concatenate([(vectors.start_xy**2).sum(1), (vectors.end_xy**2).sum(1)]))
+    r_far = max(float(np.percentile(r, 90)), 1e-3)
+    spread = min(k * math.sqrt(var_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
+    step = mp.max_distance_m / r_far
+    if spread <= step:
+        return _ZERO_OFFSET, var_theta
+    s_dir = vectors.end_xy - vectors.start_xy
+    s_len = np.hypot(s_dir[:, 0], s_dir[:, 1])
+    s_dir = s_dir / np.maximum(s_len, 1e-12)[:, None]
+    peak = _heading_peak(s_dir, s_len, float(pose_pred[2]), cand, mm.unit_directions, mm.lengths_m, spread, step / 2.0)
+    left = (step / 2.0) ** 2 / k**2
+    if abs(peak) < step / 2.0:
+        return _ZERO_OFFSET, left
+    return np.array([0.0, peak]), left
+
+
+def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp: MatchingParams, ep: EstimationParams):
+    """Step 2 at ``pose_h``, then step 3: the closed-form estimate, a second matching pass at the
+    estimate with a tighter gate, and a last estimate without pairs whose residual is implausible.
+
+    Returns the matches and the estimate (None with fewer than ``estimation.min_matches`` pairs).
+    """
+    matches = match_at(
+        vectors,
+        pose_h,
+        mm,
+        cand,
+        max_angle,
+        mp.max_distance_m,
+        cov_xy=cov_pred[:2, :2],
+        gate_sigma=mp.gate_sigma,
+        var_theta=var_theta,
+        max_gate_m=max(mp.max_distance_cap_m, mp.max_distance_m),
+    )
+    if len(matches) < ep.min_matches:
+        return matches, None
+    est = estimate_pairs(pose_h, vectors, w, matches.scan_index, mm, matches.map_index, ep)
+    if est.ok and mp.refine_distance_m > 0:
+        refined = match_at(vectors, est.pose, mm, cand, mp.max_angle_rad, mp.refine_distance_m)
+        if len(refined) >= ep.min_matches:
+            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, mm, refined.map_index, ep)
+            if est2.ok:
+                est, matches = est2, refined
+    if est.ok:
+        bad = est.residual_rms_m > ep.max_residual_m
+        if bad.any() and (~bad).sum() >= ep.min_matches:
+            kept = matches.subset(~bad)
+            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, mm, kept.map_index, ep)
+            if est3.ok:
+                est, matches = est3, kept
+    return matches, est
+
+
 def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred) -> StepResult:
     """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status).
 
@@ -193,19 +289,30 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     view = vm.matching_view  # touching collinear map vectors merged (built once per map)
     mm = view.merged
     cand = mm.index.query_box(box)
-    matches = match_at(
-        vectors,
-        pose_pred,
-        mm,
-        cand,
-        max_angle,
-        mp.max_distance_m,
-        cov_xy=cov_pred[:2, :2],
-        gate_sigma=mp.gate_sigma,
-        var_theta=var_theta,
-    )
-    t2 = time.perf_counter()
+    w = _weights(vectors, ep.min_sigma_m)
+    dist_m = params.tracking.explain_distance_m
+    # Steps 2-3 at each heading hypothesis (one unless the heading is too uncertain for one gate);
+    # the one whose estimate explains the most of the scan wins
+    best: tuple[float, Matches, PoseEstimate | None] | None = None
+    offsets, var_theta_left = _heading_offsets(vectors, var_theta, mp, pose_pred, mm, cand)
     stride = max(1, points.shape[0] // _HEALTH_POINTS)
+    for dth in offsets:
+        pose_h = pose_pred + np.array([0.0, 0.0, dth])
+        m_h, est_h = _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta_left, mp, ep)
+        score = -1.0
+        if est_h is not None and est_h.ok:
+            # how much of the whole scan the map explains there: a turned hypothesis must beat the
+            # prediction's heading by the tolerance, and parallel pairs alone (a corridor) are too easily clutter
+            score = 1.0 if len(offsets) == 1 else explained_fraction(points[::stride], est_h.pose, mm, cand, dist_m)
+            if dth != 0.0:
+                score -= params.tracking.explain_tolerance
+                if len(m_h) <= ep.min_matches and est_h.singular:
+                    score = -1.0
+        if best is None or score > best[0]:
+            best = (score, m_h, est_h)
+    assert best is not None
+    _, matches, est = best
+    t2 = time.perf_counter()
 
     def result(status: Status, pose, cov, est, reason="") -> StepResult:
         # report matches against the caller's map: the original piece nearest each scan vector
@@ -227,25 +334,8 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
             scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health
         )
 
-    if len(matches) < ep.min_matches:
+    if est is None:
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
-    # Step 3: closed-form estimate; then a second matching pass at the estimate with a tighter
-    # gate, and a last estimate without pairs whose residual is implausible
-    w = _weights(vectors, ep.min_sigma_m)
-    est = estimate_pairs(pose_pred, vectors, w, matches.scan_index, mm, matches.map_index, ep)
-    if est.ok and mp.refine_distance_m > 0:
-        refined = match_at(vectors, est.pose, mm, cand, mp.max_angle_rad, mp.refine_distance_m)
-        if len(refined) >= ep.min_matches:
-            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, mm, refined.map_index, ep)
-            if est2.ok:
-                est, matches = est2, refined
-    if est.ok:
-        bad = est.residual_rms_m > ep.max_residual_m
-        if bad.any() and (~bad).sum() >= ep.min_matches:
-            kept = matches.subset(~bad)
-            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, mm, kept.map_index, ep)
-            if est3.ok:
-                est, matches = est3, kept
     if not est.ok:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
     model = _model_cov(ep)
@@ -259,6 +349,13 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     pose, cov, d = _fuse(pose_pred, cov_pred, est.pose, est.cov, est.observable)
     if ep.gate_sigma > 0 and d > ep.gate_sigma:
         return result(Status.REJECTED, pose_pred, cov_pred, est, f"innovation {d:.1f} sigma")
+    # the map must explain the scan at the corrected pose at least as well as at the prediction:
+    # wrong pairs (a cabinet's face matched to the wall behind it) move the scan off its walls
+    tol = params.tracking.explain_tolerance
+    pts = points[::stride]
+    e_new = explained_fraction(pts, pose, mm, cand, params.tracking.explain_distance_m)
+    if tol < 1.0 and e_new < explained_fraction(pts, pose_pred, mm, cand, params.tracking.explain_distance_m) - tol:
+        return result(Status.REJECTED, pose_pred, cov_pred, est, "the map explains the scan worse there")
     cov = _floor_cov(cov, model)
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
 

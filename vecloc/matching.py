@@ -142,7 +142,7 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 @nb.njit(cache=True)
 def _match(
-    pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, out_map, out_d2
+    pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, cap_d2, out_map, out_d2
 ):
     """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly.
 
@@ -151,7 +151,7 @@ def _match(
     (normal n) for the position, plus (r_1^2 + r_2^2) var_theta for the heading, which moves an
     end point at range r_j by about r_j dtheta. A robot whose position along a corridor has drifted
     still matches the next door jamb, and one whose heading is uncertain still matches far walls,
-    while the gate stays as tight as the prediction is.
+    while the gate stays as tight as the prediction is; it never grows beyond ``cap_d2``.
     """
     n_s = s_start_r.shape[0]
     cos_gate = np.cos(max_angle)
@@ -191,7 +191,7 @@ def _match(
                     nx = -m_dir[j, 1]
                     ny = m_dir[j, 0]
                     var_n = nx * nx * cov_xy[0, 0] + 2.0 * nx * ny * cov_xy[0, 1] + ny * ny * cov_xy[1, 1]
-                    gate = max(gate, k2 * (2.0 * var_n + r2_sum * var_theta))
+                    gate = max(gate, min(k2 * (2.0 * var_n + r2_sum * var_theta), cap_d2))
                 limit = min(gate, best)
                 # eq. 7: both end points to the map segment
                 d2 = _point_seg_d2(s_start[i, 0], s_start[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
@@ -219,6 +219,7 @@ def _run(
     cov_xy=_NO_COV,
     gate_sigma: float = 0.0,
     var_theta: float = 0.0,
+    max_gate_m: float = math.inf,
 ) -> Matches:
     k = len(vectors)
     out_map = np.empty(k, np.int64)
@@ -237,6 +238,7 @@ def _run(
             np.asarray(cov_xy, np.float64),
             float(var_theta),
             gate_sigma**2,
+            max_gate_m**2,
             out_map,
             out_d2,
         )
@@ -269,15 +271,17 @@ def match_at(
     cov_xy=None,
     gate_sigma: float = 0.0,
     var_theta: float = 0.0,
+    max_gate_m: float = math.inf,
 ) -> Matches:
     """Match robot-frame scan vectors placed at ``pose_xyt`` against the candidate ids ``cand``.
 
     With ``cov_xy`` (the predicted position covariance, 2 x 2), ``var_theta`` (the predicted
     heading variance [rad^2]) and ``gate_sigma`` > 0 the distance gate also widens to
-    ``gate_sigma`` standard deviations of the end points' predicted displacement across each map vector.
+    ``gate_sigma`` standard deviations of the end points' predicted displacement across each map
+    vector, up to ``max_gate_m`` (on sqrt(dist^2) of eq. 7).
     """
     cov = _NO_COV if cov_xy is None else cov_xy
-    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt, cov, gate_sigma, var_theta)
+    return _run(vectors, vm, cand, max_angle_rad, max_distance_m, pose_xyt, cov, gate_sigma, var_theta, max_gate_m)
 
 
 def match_full_search(vectors_map: ScanVectors, vm: VectorMap, params: MatchingParams) -> Matches:

@@ -127,6 +127,9 @@ class MatchingParams(_Validated):
         "predicted std-devs of the pose (position and heading); 0: fixed gates only",
         0.1,
     )
+    max_distance_cap_m: float = _p(
+        1.0, "m", 0.001, 20.0, "largest distance gate however uncertain the predicted pose is", 0.01
+    )
     max_angle_cap_rad: float = _p(
         0.7, "rad", 0.0, 1.5, "largest direction gate however uncertain the predicted heading is", 0.01
     )
@@ -225,6 +228,15 @@ class TrackingParams(_Validated):
 
     explain_distance_m: float = _p(
         0.1, "m", 0.005, 2.0, "a scan point is explained by the map when it is this close to a map vector", 0.005
+    )
+    explain_tolerance: float = _p(
+        0.05,
+        "1",
+        0.0,
+        1.0,
+        "a correction is refused when the map explains this much less of the scan at it than at the prediction "
+        "(1: never)",
+        0.01,
     )
     lost_sigma_xy_m: float = _p(
         0.5, "m", 0.01, 100.0, "lost when the position std-dev (largest axis) grows beyond this", 0.01
