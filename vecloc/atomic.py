@@ -1,22 +1,93 @@
-"""Writing files so that a reader never sees half of one and nothing is overwritten unasked."""
+"""Writing files so that a reader never sees half of one and nothing is overwritten unasked.
+
+- :class:`AtomicFile`: one output, written under a temporary name beside it and renamed over it.
+- :class:`OutputSet`: several outputs that appear together or not at all (a log and its ground
+  truth): each is written to a temporary path, and all are renamed at the end.
+- :func:`check_outputs`: the checks every command makes before writing: an output is never an
+  input (not even with ``--force``), never another output, never a folder, its folder exists, and
+  it does not exist yet unless overwriting was asked for.
+
+A read-only folder, a full disk or a quota give an :class:`~vecloc.errors.OutputError` (one line),
+and no temporary file is left behind, even when closing the file fails.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import IO
 
 from vecloc.errors import OutputError
 
-__all__ = ["AtomicFile"]
+__all__ = ["AtomicFile", "OutputSet", "check_outputs"]
+
+#: errors of writing that are the output's fault (not a bug, not an input's): one line for the user
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def check_outputs(
+    outputs: Iterable[str | os.PathLike[str]],
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
+    *,
+    overwrite: bool = False,
+) -> list[Path]:
+    """Refuse outputs that are an input (even with ``overwrite``), each other or a folder, whose
+    folder is missing, or that exist when ``overwrite`` is False. Returns the outputs as paths."""
+    outs = [Path(o) for o in outputs]
+    ins = [Path(i) for i in inputs if i]
+    for k, o in enumerate(outs):
+        if any(_same(o, i) for i in ins):
+            raise OutputError(f"output {o} is one of the inputs; choose another name (--force does not change that)")
+        if any(_same(o, other) for other in outs[:k]):
+            raise OutputError(f"two outputs are the same file ({o}); choose different names")
+        if o.is_dir():
+            raise OutputError(f"output {o} is a folder; give a file name")
+        parent = o.parent if str(o.parent) else Path(".")
+        if not parent.is_dir():
+            raise OutputError(f"output folder {parent} does not exist")
+        if o.exists() and not overwrite:
+            raise OutputError(f"{o} exists; refusing to overwrite it (use --force)")
+    return outs
+
+
+def _write_error(path: Path, err: OSError) -> OutputError:
+    return OutputError(f"cannot write {path}: {err.strerror or err}")
+
+
+def _file_mode(path: str | os.PathLike[str]) -> None:
+    """mkstemp creates files 0600: give the mode a plain open() would."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
+def _temp_beside(path: Path, suffix: str) -> tuple[int, str]:
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        return tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=suffix)
+    except OSError as err:
+        raise OutputError(f"cannot write in {parent}: {err.strerror or err}") from err
 
 
 class AtomicFile:
     """A file written under a temporary name beside ``path``, renamed over it by :meth:`commit`.
 
     ``abort`` (or leaving a ``with`` block by an exception) removes the temporary file, so nothing
-    is left under the output name. An existing ``path`` is refused unless ``overwrite``.
+    is left under the output name; so does a commit that fails (a full disk fails the last
+    write when the file is closed). An existing ``path`` is refused unless ``overwrite``.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False, binary: bool = False) -> None:
@@ -26,20 +97,48 @@ class AtomicFile:
         parent = self.path.parent if str(self.path.parent) else Path(".")
         if not parent.is_dir():
             raise OutputError(f"output folder {parent} does not exist")
-        fd, self._tmp = tempfile.mkstemp(dir=parent, prefix=f".{self.path.name}.", suffix=".part")
-        self.fh: IO = os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""}))
+        fd, self._tmp = _temp_beside(self.path, ".part")
+        self._done = False
+        try:
+            self.fh: IO = os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""}))
+        except BaseException:
+            os.close(fd)
+            Path(self._tmp).unlink(missing_ok=True)
+            raise
+
+    def _drop(self) -> None:
+        with contextlib.suppress(OSError):
+            Path(self._tmp).unlink(missing_ok=True)
 
     def commit(self) -> None:
-        self.fh.close()
-        # mkstemp creates the file 0600; give it the mode a plain open() would
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self._tmp, 0o666 & ~umask)
-        os.replace(self._tmp, self.path)
+        """Close and rename over ``path`` (once; later calls do nothing)."""
+        if self._done:
+            return
+        self._done = True
+        try:
+            self.fh.close()
+            _file_mode(self._tmp)
+            os.replace(self._tmp, self.path)
+        except OSError as err:
+            with contextlib.suppress(OSError):
+                self.fh.close()
+            self._drop()
+            raise _write_error(self.path, err) from err
+        except BaseException:
+            self._drop()
+            raise
 
     def abort(self) -> None:
-        self.fh.close()
-        Path(self._tmp).unlink(missing_ok=True)
+        """Remove the temporary file (a committed file stays)."""
+        if self._done:
+            return
+        self._done = True
+        try:
+            self.fh.close()  # may fail on a full disk: the temporary file goes all the same
+        except OSError:
+            pass
+        finally:
+            self._drop()
 
     def __enter__(self) -> AtomicFile:
         return self
@@ -47,5 +146,72 @@ class AtomicFile:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
+            return
+        self.abort()
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
+            raise _write_error(self.path, exc) from exc
+
+
+class OutputSet:
+    """Outputs that appear together or not at all.
+
+    ``with OutputSet([a, b], inputs=[w], overwrite=force) as out:`` checks them
+    (:func:`check_outputs`); write each to ``out.temp(a)``; at the end of the block all are renamed
+    into place. An error anywhere (in the block, or renaming) removes every temporary file and
+    every output already renamed that did not exist before, so no output is left under its name
+    beside a missing one.
+    """
+
+    def __init__(
+        self,
+        paths: Iterable[str | os.PathLike[str]],
+        *,
+        inputs: Iterable[str | os.PathLike[str] | None] = (),
+        overwrite: bool = False,
+    ) -> None:
+        self.paths = check_outputs(paths, inputs, overwrite=overwrite)
+        self._existed = {p: p.exists() for p in self.paths}
+        self._tmp: dict[Path, Path] = {}
+        try:
+            for p in self.paths:
+                fd, tmp = _temp_beside(p, ".part")
+                os.close(fd)
+                self._tmp[p] = Path(tmp)
+        except BaseException:
             self.abort()
+            raise
+
+    def temp(self, path: str | os.PathLike[str]) -> Path:
+        """The temporary path to write ``path``'s content to."""
+        return self._tmp[Path(path)]
+
+    def abort(self) -> None:
+        for tmp in self._tmp.values():
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+
+    def commit(self) -> None:
+        done: list[Path] = []
+        try:
+            for p in self.paths:
+                _file_mode(self._tmp[p])
+                os.replace(self._tmp[p], p)
+                done.append(p)
+        except OSError as err:
+            for p in done:
+                if not self._existed[p]:
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+            self.abort()
+            raise _write_error(p, err) from err
+
+    def __enter__(self) -> OutputSet:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+            return
+        self.abort()
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
+            raise OutputError(f"cannot write the outputs: {exc.strerror or exc}") from exc

@@ -27,8 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _decode(args: argparse.Namespace) -> int:
-    import os
-
+    from vecloc.atomic import OutputSet
     from vecloc.errors import LogError
     from vecloc.io.carmen import CarmenWriter
     from vecloc.io.lms200_capture import Lms200CaptureReader
@@ -38,22 +37,16 @@ def _decode(args: argparse.Namespace) -> int:
         measuring_mode=args.measuring_mode,
         scan_period_s=None if args.period_ms is None else args.period_ms / 1000.0,
     )
-    if args.out.exists() and not args.overwrite:
-        raise LogError(f"{args.out} exists; pass --force to replace it")
-    # written under a temporary name and renamed at the end: an interrupted or failed decode
-    # leaves nothing under the output name
-    part = args.out.with_name(f".{args.out.name}.part")
+    # the capture is never the output, not even with --force; written under a temporary name
+    # and renamed at the end: an interrupted or failed decode leaves nothing under the output name
     n = 0
-    try:
-        with reader, CarmenWriter(part, overwrite=True) as out:
+    with OutputSet([args.out], inputs=[args.capture], overwrite=args.overwrite) as outs:
+        with reader, CarmenWriter(outs.temp(args.out), overwrite=True) as out:
             for scan in reader.records():
                 out.write(scan)
                 n += 1
         if n == 0:
             raise LogError(f"{args.capture} holds no measurement telegram ({reader.telegrams} telegrams read)")
-        os.replace(part, args.out)
-    finally:
-        part.unlink(missing_ok=True)
     damaged = reader.stats.skipped
     print(
         f"{args.capture}: {reader.telegrams} telegrams ({n} scans, {reader.stats.other} replies), "

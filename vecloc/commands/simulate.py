@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vecloc.atomic import OutputSet
 from vecloc.errors import VeclocError
 
 
@@ -108,13 +109,13 @@ def func(args: argparse.Namespace) -> int:
     outs = [Path(args.out), Path(args.truth), Path(tum)]
     if len({o.resolve() for o in outs}) < 3:
         raise SimulateError("--out, --truth and the TUM file must be three different files")
-    for o in outs:
-        if o.exists() and not args.force:
-            raise SimulateError(f"{o} exists; pass --force to replace it")  # checked before anything is written
-    run = simulate_run(world, cfg, max_scans=args.max_scans)
-    write_carmen(run, args.out, overwrite=args.force)
-    write_truth_csv(run, args.truth, overwrite=args.force)
-    write_truth_tum(run, tum, overwrite=args.force)
+    inputs = [p for p in (args.world, args.path) if p and Path(p).is_file()]
+    # every output checked before anything is simulated; written together: all three or none
+    with OutputSet(outs, inputs=inputs, overwrite=args.force) as out:
+        run = simulate_run(world, cfg, max_scans=args.max_scans)
+        write_carmen(run, out.temp(args.out), overwrite=True)
+        write_truth_csv(run, out.temp(args.truth), overwrite=True)
+        write_truth_tum(run, out.temp(tum), overwrite=True)
     print(
         f"{args.out}: {len(run.scans)} scans over {run.times_s[-1]:.1f} s, world {world.name!r}, "
         f"obstacle ratio {100 * run.obstacle_ratio:.2f} %; truth in {args.truth} and {tum}",
