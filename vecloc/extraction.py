@@ -149,11 +149,18 @@ def _normal_from_sums(n, sx, sy, sxx, syy, sxy):
     return nx, ny, mx * nx + my * ny
 
 
+@nb.njit(cache=True, inline="always")
+def _gap2(px, py, j, gap2, ratio2):
+    """The squared gap threshold at point j: delta_d, or a share of the point's range (beams fan out)."""
+    return max(gap2, ratio2 * (px[j] * px[j] + py[j] * py[j]))
+
+
 @nb.njit(cache=True)
-def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out):
+def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out, gap_ratio=0.0):
     """Fill ``out`` (rows of _NCOL) with the vectors found; return how many."""
     n_pts = px.shape[0]
     gap2 = max_gap * max_gap
+    ratio2 = gap_ratio * gap_ratio
     k = 0
     i = 0
     while i + 2 < n_pts:
@@ -162,7 +169,7 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
         for j in range(i, i + 2):
             dx = px[j + 1] - px[j]
             dy = py[j + 1] - py[j]
-            if dx * dx + dy * dy > gap2:
+            if dx * dx + dy * dy > _gap2(px, py, j + 1, gap2, ratio2):
                 ok = False
                 break
         if not ok:
@@ -186,7 +193,7 @@ def _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, out)
             j = last + 1
             dx = px[j] - px[last]
             dy = py[j] - py[last]
-            if dx * dx + dy * dy > gap2:
+            if dx * dx + dy * dy > _gap2(px, py, j, gap2, ratio2):
                 break
             if abs(px[j] * nx + py[j] * ny - rho) > max_pl:
                 break
@@ -252,9 +259,10 @@ def _max_residual(px, py, a, b):
 
 
 @nb.njit(cache=True)
-def _split_merge(px, py, max_gap, split_tol, merge_rad, min_points, min_len, out):
+def _split_merge(px, py, max_gap, split_tol, merge_rad, min_points, min_len, out, gap_ratio=0.0):
     n_pts = px.shape[0]
     gap2 = max_gap * max_gap
+    ratio2 = gap_ratio * gap_ratio
     runs = np.empty((n_pts + 1, 2), np.int64)
     n_runs = 0
     stack = np.empty((n_pts + 1, 2), np.int64)
@@ -265,7 +273,7 @@ def _split_merge(px, py, max_gap, split_tol, merge_rad, min_points, min_len, out
         if not brk:
             dx = px[j] - px[j - 1]
             dy = py[j] - py[j - 1]
-            brk = dx * dx + dy * dy > gap2
+            brk = dx * dx + dy * dy > _gap2(px, py, j, gap2, ratio2)
         if brk:
             # 2. split each piece recursively at the point farthest from its chord
             top = 0
@@ -451,7 +459,17 @@ def extract_vectors(points_xy: np.ndarray, params: SegmentationParams | None = N
     p = params or SegmentationParams()
     px, py = _as_xy(points_xy)
     tab = np.empty((max(px.shape[0] // 3, 1), _NCOL))
-    k = _sequential(px, py, p.max_gap_m, p.max_seed_sigma_m**2, p.max_point_line_m, p.min_points, p.min_length_m, tab)
+    k = _sequential(
+        px,
+        py,
+        p.max_gap_m,
+        p.max_seed_sigma_m**2,
+        p.max_point_line_m,
+        p.min_points,
+        p.min_length_m,
+        tab,
+        p.max_gap_ratio,
+    )
     return _table_to_vectors(px, py, tab, k, p.range_sigma_m)
 
 
@@ -461,7 +479,15 @@ def split_and_merge(points_xy: np.ndarray, params: SegmentationParams | None = N
     px, py = _as_xy(points_xy)
     tab = np.empty((max(px.shape[0], 1), _NCOL))
     k = _split_merge(
-        px, py, p.max_gap_m, p.split_merge_split_m, p.split_merge_merge_rad, p.min_points, p.min_length_m, tab
+        px,
+        py,
+        p.max_gap_m,
+        p.split_merge_split_m,
+        p.split_merge_merge_rad,
+        p.min_points,
+        p.min_length_m,
+        tab,
+        p.max_gap_ratio,
     )
     return _table_to_vectors(px, py, tab, k, p.range_sigma_m)
 

@@ -27,6 +27,27 @@ def relative(a, b) -> tuple[float, float, float]:
     return (c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2])))
 
 
+def se2_log(d) -> tuple[float, float, float]:
+    """The twist (vx, vy, omega) * dt whose exponential is the SE(2) increment ``d`` = (dx, dy, dtheta)."""
+    dx, dy, th = (float(v) for v in d)
+    if abs(th) < 1e-9:
+        return (dx, dy, th)
+    s, c = math.sin(th), math.cos(th)
+    a, b = s / th, (1.0 - c) / th  # V = [[a, -b], [b, a]]; V^-1 = [[a, b], [-b, a]] / (a^2 + b^2)
+    det = a * a + b * b
+    return ((a * dx + b * dy) / det, (-b * dx + a * dy) / det, th)
+
+
+def se2_exp(v) -> tuple[float, float, float]:
+    """The SE(2) increment of a constant twist ``v`` = (vx, vy, omega) * dt (motion on an arc)."""
+    vx, vy, th = (float(x) for x in v)
+    if abs(th) < 1e-9:
+        return (vx, vy, th)
+    s, c = math.sin(th), math.cos(th)
+    a, b = s / th, (1.0 - c) / th
+    return (a * vx - b * vy, b * vx + a * vy, th)
+
+
 def ellipse_xy(center_xy, cov_xy: np.ndarray, n_sigma: float = 3.0, n_points: int = 48) -> np.ndarray:
     """Points (n_points, 2) of the n-sigma ellipse of a 2x2 covariance around ``center_xy``."""
     cov = 0.5 * (np.asarray(cov_xy, np.float64) + np.asarray(cov_xy, np.float64).T)

@@ -28,9 +28,8 @@ import numpy as np
 from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
-from vecloc.geometry import compose, relative, wrap_angle
+from vecloc.geometry import compose, relative, se2_exp, se2_log, wrap_angle
 from vecloc.matching import Matches, candidate_box, explained_fraction, match_at
-from vecloc.odom_stream import predict_constant_velocity
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -148,6 +147,14 @@ def _gates(cov_pred, mp: MatchingParams) -> tuple[float, float, tuple[float, flo
         k * sig_theta,
     )
     return angle, var_theta, grow
+
+
+def _reach_m(points: np.ndarray, max_range_m: float) -> float:
+    """How far this scan sees: its farthest valid point (the candidate region need not reach
+    further than the returns; an 80 m scanner indoors sees 10-30 m)."""
+    if points.shape[0] == 0:
+        return min(max_range_m, 1.0)
+    return min(max_range_m, float(np.sqrt((points**2).sum(1).max())) + 0.5)
 
 
 def _model_cov(ep: EstimationParams) -> np.ndarray:
@@ -279,7 +286,7 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     box = candidate_box(
         pose_pred,
         mp,
-        max_range_m=min(sp.max_range_m, scan.max_range_m),
+        max_range_m=_reach_m(points, min(sp.max_range_m, scan.max_range_m)),
         fov_min_rad=min(fov),
         fov_max_rad=max(fov),
         grow_x_m=grow[0],
@@ -360,6 +367,24 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
 
 
+@dataclass(frozen=True, eq=False)
+class _Segments:
+    """Directed segments with what matching and estimation read of a map (the last scan's vectors)."""
+
+    start_xy: np.ndarray
+    end_xy: np.ndarray
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        d = self.end_xy - self.start_xy
+        return np.hypot(d[:, 0], d[:, 1])
+
+    @property
+    def unit_directions(self) -> np.ndarray:
+        d = self.end_xy - self.start_xy
+        return np.ascontiguousarray(d / np.maximum(self.lengths_m, 1e-300)[:, None])
+
+
 #: statuses whose pose came from the scan (a correction was accepted)
 _ACCEPTED = (Status.OK, Status.SINGULAR)
 
@@ -395,10 +420,12 @@ class Localizer:
         self._last_odom: tuple[float, float, float] | None = None  # odometry used for the last scan
         self._odom_now: tuple[float, float, float] | None = None  # odometry used for the scan in progress
         self._last_t: float | None = None  # time of the last estimate
-        self._prev_est: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the one before
         self._pending: _Pending | None = None
         self._last_accept_t: float | None = None
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
+        self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
+        self._motion: tuple[float, tuple[float, float, float]] | None = None  # (dt, increment) last motion
+        self._motion_now: tuple[float, tuple[float, float, float]] | None = None
         if init_pose is not None:
             self.reset(init_pose, init_cov)
 
@@ -411,10 +438,11 @@ class Localizer:
         self.lost = False
         self._last_odom = None
         self._last_t = None
-        self._prev_est = None
         self._pending = None
         self._last_accept_t = None
         self._typical_explained = math.nan
+        self._prev_vectors = None
+        self._motion = self._motion_now = None
 
     def set_map(self, vector_map: VectorMap) -> None:
         self.map = vector_map
@@ -422,26 +450,74 @@ class Localizer:
     def set_params(self, params: LocalizerParams) -> None:
         self.params = params
 
-    def _predict_constant_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """No odometry: keep the body-frame velocity of the last two estimates for ``t - t_last``."""
+    def _predict_constant_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """No odometry: keep the body-frame velocity of the last two estimates for ``t - t_last``.
+
+        Returns the pose, the propagated covariance of the last pose, and the motion's own noise.
+        """
         assert self.pose is not None
         mp = self.params.motion
         if self._last_t is None:
-            return self.pose.copy(), self.cov.copy()
+            return self.pose.copy(), self.cov.copy(), np.zeros((3, 3))
         dt = min(max(t - self._last_t, 0.0), mp.no_odom_horizon_s)
         delta = (0.0, 0.0, 0.0)
-        if self._prev_est is not None and 0.0 < self._last_t - self._prev_est[0] <= mp.no_odom_horizon_s:
-            here = (float(self.pose[0]), float(self.pose[1]), float(self.pose[2]))
-            ahead = predict_constant_velocity(
-                self._prev_est[0], self._prev_est[1], self._last_t, here, t, max_horizon_s=mp.no_odom_horizon_s
-            )
-            delta = relative(here, ahead)
+        if self._motion is not None and 0.0 < self._motion[0] <= mp.no_odom_horizon_s:
+            # the last motion estimate (scan-to-scan), not the last correction: a map correction
+            # moves the pose, the robot did not move that way
+            h = dt / self._motion[0]
+            tw = se2_log(self._motion[1])
+            delta = se2_exp((tw[0] * h, tw[1] * h, tw[2] * h))
         pose, cov = predict(self.pose, self.cov, delta, mp)
+        _, q = predict(self.pose, np.zeros((3, 3)), delta, mp)
         # the velocity itself is uncertain: the noise grows with time, moving or not
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        q = np.diag([(mp.no_odom_speed_sigma_mps * dt) ** 2] * 2 + [(mp.no_odom_turn_sigma_radps * dt) ** 2])
-        return pose, cov + rot @ q @ rot.T
+        q_v = (
+            rot
+            @ np.diag([(mp.no_odom_speed_sigma_mps * dt) ** 2] * 2 + [(mp.no_odom_turn_sigma_radps * dt) ** 2])
+            @ rot.T
+        )
+        return pose, cov - q, q + q_v
+
+    def _motion_from_scans(self, scan: Scan, pose_cv, q_cv) -> tuple[np.ndarray, np.ndarray]:
+        """Scan-to-scan matching: the motion since the last scan, from this scan's vectors matched
+        to the last scan's (placed at the last estimate), fused with the constant-velocity guess.
+
+        Where the two scans only see parallel walls (a plain corridor) the motion along them stays
+        the constant-velocity guess, with its growing noise. Returns the pose and the motion's noise.
+        """
+        prev = self._prev_vectors
+        if prev is None or len(prev) < self.params.estimation.min_matches:
+            return pose_cv, q_cv
+        sp, mp, ep = self.params.segmentation, self.params.matching, self.params.estimation
+        points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
+        vectors = extract_vectors(points, sp)
+        if len(vectors) < ep.min_matches:
+            return pose_cv, q_cv
+        segs = _Segments(prev.start_xy, prev.end_xy)
+        cand = np.arange(len(prev), dtype=np.int64)
+        ep_s = dataclasses.replace(ep, map_sigma_m=sp.range_sigma_m)
+        w = _weights(vectors, ep.min_sigma_m)
+        max_angle, var_theta, _ = _gates(q_cv, mp)
+        offsets, var_left = _heading_offsets(vectors, var_theta, mp, pose_cv, segs, cand)
+        best: tuple[int, PoseEstimate] | None = None
+        for dth in offsets:
+            pose_h = pose_cv + np.array([0.0, 0.0, dth])
+            m_h, est_h = _associate(vectors, w, pose_h, segs, cand, max_angle, q_cv, var_left, mp, ep_s)
+            if est_h is None or not est_h.ok:
+                continue
+            score = int(vectors.n_points[m_h.scan_index].sum())
+            if best is None or score > best[0]:
+                best = (score, est_h)
+        if best is None:
+            return pose_cv, q_cv
+        est = best[1]
+        mo = self.params.motion
+        floor = np.diag([mo.scan_match_sigma_xy_m**2] * 2 + [mo.scan_match_sigma_theta_rad**2])
+        pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
+        if ep.gate_sigma > 0 and d > ep.gate_sigma:
+            return pose_cv, q_cv
+        return pose, q
 
     def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
         """The scan's odometry pose, shifted by ``motion.odom_time_offset_s`` along the recent odometry."""
@@ -467,7 +543,12 @@ class Localizer:
         assert self.pose is not None
         odom = self._odom_now = self._odom_at(scan)
         if odom is None:
-            return self._predict_constant_velocity(scan.t)
+            # no odometry (a bare scanner, or a cable that came loose): the motion from the scans
+            pose_cv, cov_prev, q_cv = self._predict_constant_velocity(scan.t)
+            pose, q = self._motion_from_scans(scan, pose_cv, q_cv)
+            if self._last_t is not None:
+                self._motion_now = (float(scan.t) - self._last_t, relative(self.pose, pose))
+            return pose, cov_prev + q
         if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
         return predict(self.pose, self.cov, relative(self._last_odom, odom), self.params.motion)
@@ -478,10 +559,10 @@ class Localizer:
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
         res = self._confirm(res)
         res = self._judge(res)
-        if self.pose is not None and self._last_t is not None:
-            self._prev_est = (self._last_t, (float(self.pose[0]), float(self.pose[1]), float(self.pose[2])))
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
+        self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
+        self._motion, self._motion_now = self._motion_now, None
         if self._odom_now is not None:
             self._last_odom = self._odom_now
         return res

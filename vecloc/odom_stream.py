@@ -26,6 +26,7 @@ from collections import deque
 from collections.abc import Callable
 
 from vecloc.errors import DeviceError, LogError
+from vecloc.geometry import se2_exp, se2_log
 from vecloc.logs import LogStats
 from vecloc.scan import OdomRecord
 
@@ -271,23 +272,8 @@ class SerialOdometry(_LineSource):
 
 
 # -- constant-velocity prediction ------------------------------------------------------------------
-def _se2_log(d: Pose) -> Pose:
-    dx, dy, th = d
-    if abs(th) < 1e-9:
-        return (dx, dy, th)
-    s, c = math.sin(th), math.cos(th)
-    a, b = s / th, (1.0 - c) / th  # V = [[a, -b], [b, a]]; V^-1 = [[a, b], [-b, a]] / (a^2 + b^2)
-    det = a * a + b * b
-    return ((a * dx + b * dy) / det, (-b * dx + a * dy) / det, th)
-
-
-def _se2_exp(v: Pose) -> Pose:
-    vx, vy, th = v
-    if abs(th) < 1e-9:
-        return (vx, vy, th)
-    s, c = math.sin(th), math.cos(th)
-    a, b = s / th, (1.0 - c) / th
-    return (a * vx - b * vy, b * vx + a * vy, th)
+_se2_log = se2_log
+_se2_exp = se2_exp
 
 
 def _relative(a: Pose, b: Pose) -> Pose:

@@ -87,6 +87,14 @@ class SegmentationParams(_Validated):
     max_gap_m: float = _p(
         0.25, "m", 0.01, 2.0, "delta_d: largest distance between consecutive points of a vector", 0.01
     )
+    max_gap_ratio: float = _p(
+        0.035,
+        "1",
+        0.0,
+        1.0,
+        "the gap may also be this share of the point's range: far beams fan out (0.035: two 1-deg beams)",
+        0.001,
+    )
     max_seed_sigma_m: float = _p(
         0.02, "m", 0.0005, 0.5, "sqrt(delta_sigma2): largest point std-dev of a 3-point seed", 0.0005
     )
@@ -94,7 +102,14 @@ class SegmentationParams(_Validated):
     min_points: int = _p(6, "points", 3, 100, "fewest scan points in a vector", 1)
     min_length_m: float = _p(0.15, "m", 0.0, 5.0, "shortest vector kept", 0.01)
     min_range_m: float = _p(0.05, "m", 0.0, 5.0, "readings at or below this are no-returns", 0.01)
-    max_range_m: float = _p(7.9, "m", 0.5, 80.0, "readings at or above this are no-returns (LMS200 8 m mode)", 0.1)
+    max_range_m: float = _p(
+        80.0,
+        "m",
+        0.5,
+        1000.0,
+        "readings at or above this, or at the scan's own maximum range, are no-returns",
+        0.1,
+    )
     range_sigma_m: float = _p(
         0.01, "m", 0.0001, 0.5, "sensor range noise (std-dev), floor of the point variance", 0.0005
     )
@@ -211,6 +226,17 @@ class MotionParams(_Validated):
     )
     no_odom_horizon_s: float = _p(
         1.0, "s", 0.0, 10.0, "without odometry: longest gap the velocity is extrapolated over", 0.1
+    )
+    scan_match_sigma_xy_m: float = _p(
+        0.005,
+        "m",
+        0.0,
+        1.0,
+        "without odometry: position error of one scan-to-scan motion estimate beyond its sensor noise",
+        0.001,
+    )
+    scan_match_sigma_theta_rad: float = _p(
+        0.002, "rad", 0.0, 0.5, "without odometry: heading counterpart of scan_match_sigma_xy_m", 0.0005
     )
     odom_time_offset_s: float = _p(
         0.0,
