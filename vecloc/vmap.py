@@ -21,10 +21,12 @@ from vecloc.atomic import AtomicFile
 from vecloc.errors import MapError, OutputError
 from vecloc.spatial import GridIndex, build_grid_index
 
-__all__ = ["MAP_FORMAT", "MapProblem", "VectorMap", "load_map", "save_map"]
+__all__ = ["JSON_UNITS_TO_M", "MAP_FORMAT", "MapProblem", "VectorMap", "load_map", "save_map"]
 
 MAP_FORMAT = "vecloc-map"
 MAP_VERSION = 1
+#: length units a JSON map may be written in, and their size [m]
+JSON_UNITS_TO_M = {"m": 1.0, "mm": 0.001, "cm": 0.01, "in": 0.0254, "ft": 0.3048}
 
 
 @dataclass(frozen=True)
@@ -185,28 +187,62 @@ class VectorMap:
 
     @classmethod
     def from_json_dict(cls, data: dict, *, drop_invalid: bool = False) -> VectorMap:
+        """The map of a ``vecloc-map`` JSON document; every malformed part is a one-line :class:`MapError`.
+
+        ``units`` (default ``m``; ``mm``, ``cm``, ``in``, ``ft``) scales the coordinates to metres.
+        """
         if not isinstance(data, dict) or data.get("format") != MAP_FORMAT:
             raise MapError(f"not a {MAP_FORMAT} JSON document")
-        if int(data.get("version", 0)) > MAP_VERSION:
-            raise MapError(f"map format version {data.get('version')} is newer than this vecloc ({MAP_VERSION})")
+        version = data.get("version", MAP_VERSION)
+        if isinstance(version, bool) or not isinstance(version, int):
+            raise MapError(f"map JSON 'version' must be an integer (this vecloc writes {MAP_VERSION})")
+        if version > MAP_VERSION:
+            raise MapError(f"map format version {version} is newer than this vecloc ({MAP_VERSION})")
+        units = data.get("units", "m")
+        if not isinstance(units, str) or units.lower() not in JSON_UNITS_TO_M:
+            raise MapError(f"map JSON 'units' must be one of {', '.join(JSON_UNITS_TO_M)}")
+        scale = JSON_UNITS_TO_M[units.lower()]
         rows = data.get("vectors")
-        layers = tuple(data.get("layers") or ("0",))
         if not isinstance(rows, list):
             raise MapError("map JSON has no 'vectors' list")
+        layers = data.get("layers")
+        if layers is None or layers == []:
+            layers = ["0"]
+        if not isinstance(layers, list) or not all(isinstance(n, str) and n for n in layers):
+            raise MapError("map JSON 'layers' must be a list of layer names (strings)")
         seg = np.zeros((len(rows), 4))
         ids = np.zeros(len(rows), np.int32)
         for i, row in enumerate(rows):
             if not isinstance(row, list) or len(row) not in (4, 5):
                 raise MapError(f"map vector {i} must be [x1, y1, x2, y2] or [x1, y1, x2, y2, layer]")
+            if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in row):
+                raise MapError(f"map vector {i} holds a value that is not a number")
             try:
                 seg[i] = [float(v) for v in row[:4]]
-                ids[i] = int(row[4]) if len(row) == 5 else 0
-            except (TypeError, ValueError) as err:
-                raise MapError(f"map vector {i} holds a value that is not a number") from err
+            except OverflowError as err:  # an integer beyond any float
+                raise MapError(f"map vector {i} holds a coordinate beyond any map") from err
+            layer = row[4] if len(row) == 5 else 0
+            if not isinstance(layer, int) or not 0 <= layer < len(layers):
+                raise MapError(
+                    f"map vector {i}: layer {_short(layer)} is not an index into 'layers' (0-{len(layers) - 1})"
+                )
+            ids[i] = layer
         meta = data.get("meta") or {}
         if not isinstance(meta, dict):
             raise MapError("map JSON 'meta' must be an object")
-        return cls.from_segments(seg, layer_ids=ids, layer_names=layers, meta=meta, drop_invalid=drop_invalid)
+        if scale != 1.0:
+            seg = seg * scale
+            meta = {**meta, "units_read": units.lower(), "scale_to_m": scale}
+        return cls.from_segments(seg, layer_ids=ids, layer_names=tuple(layers), meta=meta, drop_invalid=drop_invalid)
+
+
+def _short(value) -> str:
+    """A value for a message: a number of a few digits, or its kind."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return (
+            str(value) if abs(value) < 10**12 else f"(an integer of about {int(value.bit_length() * 0.30103)} digits)"
+        )
+    return f"({type(value).__name__})"
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,6 +318,8 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
         data = json.loads(p.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise MapError(f"map file {p} is not readable JSON: {err}") from err
+    except RecursionError as err:
+        raise MapError(f"map file {p} is not readable JSON: nested too deeply") from err
     vm = VectorMap.from_json_dict(data, drop_invalid=True)
     if len(vm) == 0:
         raise MapError(f"map file {p} holds no valid vectors")

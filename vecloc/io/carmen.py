@@ -6,6 +6,11 @@ is counted and skipped; the first few are named in one warning. Lines of other m
 
 The timestamp of a record is the message's own ``timestamp`` field (the third field from the end),
 which is what ground-truth ``.relations`` files refer to.
+
+A line is malformed (counted, skipped) when its reading count does not match the fields that
+follow (``FLASER 200`` with 361 readings would otherwise read its pose from range values), or when
+it holds values no robot logs: a negative range, a range, a pose coordinate or a time beyond
+:data:`MAX_RANGE_M`, :data:`MAX_POSE_M`, :data:`MAX_HEADING_RAD`, :data:`MAX_TIME_S`.
 """
 
 from __future__ import annotations
@@ -31,6 +36,11 @@ log = logging.getLogger(__name__)
 
 #: CARMEN writes this range for a beam with no return in the logs we know
 CARMEN_NO_RETURN_M = 81.91
+#: beyond these a value is not a measurement but a damaged line [m, m, rad, s]
+MAX_RANGE_M = 1e5
+MAX_POSE_M = 1e7
+MAX_HEADING_RAD = 1e6
+MAX_TIME_S = 1e11
 
 
 def _open_text(path: Path) -> TextIO:
@@ -111,38 +121,54 @@ def _finite(values: list[float], what: str) -> None:
             raise ValueError(f"non-finite {what}")
 
 
-def _ranges(fields: list[str], start: int, n: int) -> np.ndarray:
+def _pose(values: tuple[float, float, float], what: str = "pose") -> tuple[float, float, float]:
+    _finite(list(values), what)
+    x, y, th = values
+    if abs(x) > MAX_POSE_M or abs(y) > MAX_POSE_M or abs(th) > MAX_HEADING_RAD:
+        raise ValueError(f"implausible {what} ({x:.3g}, {y:.3g}, {th:.3g})")
+    return values
+
+
+def _ranges(fields: list[str], start: int, n: int, trailing: int | None = None) -> np.ndarray:
+    """The n readings from ``start``; ``trailing``: how many fields must follow them exactly."""
     if n < 1 or n > 100_000:
         raise ValueError(f"implausible number of readings {n}")
     if len(fields) < start + n:
         raise ValueError(f"{n} readings announced, {len(fields) - start} fields present")
+    if trailing is not None and len(fields) != start + n + trailing:
+        raise ValueError(f"{n} readings announced, but {len(fields) - start - trailing} values before the pose fields")
     # NaN or inf ranges are beams without a return, not a malformed line
-    return np.array(fields[start : start + n], dtype=np.float64)
+    r = np.array(fields[start : start + n], dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = np.count_nonzero((r < 0) | (np.isfinite(r) & (r > MAX_RANGE_M)))
+    if bad:
+        raise ValueError(f"{bad} negative or implausible range reading(s)")
+    return r
 
 
 def _timestamp(fields: list[str]) -> float:
     t = float(fields[-3])
     if not math.isfinite(t):
         raise ValueError("non-finite timestamp")
+    if abs(t) > MAX_TIME_S:
+        raise ValueError(f"implausible timestamp {t:.3g}")
     return t
 
 
 def _parse_odom(f: list[str]) -> OdomRecord:
     if len(f) < 7:
         raise ValueError("too few fields")
-    x, y, th = float(f[1]), float(f[2]), float(f[3])
-    _finite([x, y, th], "pose")
+    x, y, th = _pose((float(f[1]), float(f[2]), float(f[3])))
     return OdomRecord(_timestamp(f), x, y, th)
 
 
 def _parse_flaser(f: list[str]) -> Scan:
     n = int(f[1])
-    ranges = _ranges(f, 2, n)
+    # readings, then exactly: x y theta odom_x odom_y odom_theta timestamp host logger_timestamp
+    ranges = _ranges(f, 2, n, trailing=9)
     rest = f[2 + n :]
-    if len(rest) < 9:
-        raise ValueError("pose or timestamp fields missing")
-    odom = (float(rest[3]), float(rest[4]), float(rest[5]))
-    _finite(list(odom), "pose")
+    _pose((float(rest[0]), float(rest[1]), float(rest[2])), "laser pose")
+    odom = _pose((float(rest[3]), float(rest[4]), float(rest[5])))
     step = math.pi / (n - 1) if n > 1 else 0.0
     angles = -math.pi / 2 + step * np.arange(n)
     return Scan(
@@ -166,19 +192,32 @@ def _relative(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float,
     return (c * dx + s * dy, -s * dx + c * dy, dth)
 
 
-def _parse_robotlaser(f: list[str]) -> Scan:
+def _laser_config(f: list[str]) -> tuple[float, float, float, float]:
     start, fov, res, max_range = (float(v) for v in f[2:6])
     _finite([start, fov, res, max_range], "laser configuration")
+    if abs(start) > 4 * math.pi or abs(fov) > 4 * math.pi or abs(res) > 2 * math.pi or not 0 < max_range <= MAX_RANGE_M:
+        raise ValueError("implausible laser configuration")
+    return start, fov, res, max_range
+
+
+def _remissions(f: list[str], k: int, trailing: int) -> list[str]:
+    """The fields after the remission block at ``k``; exactly ``trailing`` of them."""
+    if len(f) <= k:
+        raise ValueError("remission count missing")
+    n_rem = int(f[k])
+    if n_rem < 0 or len(f) != k + 1 + n_rem + trailing:
+        raise ValueError(f"readings, remissions and pose fields do not add up ({len(f)} fields)")
+    return f[k + 1 + n_rem :]
+
+
+def _parse_robotlaser(f: list[str]) -> Scan:
+    start, fov, res, max_range = _laser_config(f)
     n = int(f[8])
     ranges = _ranges(f, 9, n)
-    k = 9 + n
-    n_rem = int(f[k])
-    rest = f[k + 1 + n_rem :]
-    if n_rem < 0 or len(rest) < 6 + 5 + 3:
-        raise ValueError("pose or timestamp fields missing")
-    laser = (float(rest[0]), float(rest[1]), float(rest[2]))
-    robot = (float(rest[3]), float(rest[4]), float(rest[5]))
-    _finite(list(laser + robot), "pose")
+    # remissions, then exactly: laser pose (3), robot pose (3), tv rv fwd side turn, timestamp host logger
+    rest = _remissions(f, 9 + n, 14)
+    laser = _pose((float(rest[0]), float(rest[1]), float(rest[2])), "laser pose")
+    robot = _pose((float(rest[3]), float(rest[4]), float(rest[5])))
     offset = _relative(robot, laser)
     if math.hypot(offset[0], offset[1]) > 2.0:
         offset = (0.0, 0.0, 0.0)
@@ -195,12 +234,10 @@ def _parse_robotlaser(f: list[str]) -> Scan:
 
 
 def _parse_rawlaser(f: list[str]) -> Scan:
-    start, fov, res, max_range = (float(v) for v in f[2:6])
-    _finite([start, fov, res, max_range], "laser configuration")
+    start, _fov, res, max_range = _laser_config(f)
     n = int(f[8])
     ranges = _ranges(f, 9, n)
-    if len(f) < 9 + n + 1 + 3:
-        raise ValueError("timestamp fields missing")
+    _remissions(f, 9 + n, 3)  # then exactly: timestamp host logger_timestamp
     return Scan(_timestamp(f), _beam_angles(start, res, n), ranges, max_range_m=max_range, meta={"type": f[0]})
 
 
