@@ -96,10 +96,14 @@ def test_write_refuses_to_overwrite_and_leaves_no_temp_files(tmp_path):
     assert p.stat().st_mode & 0o777 == 0o666 & ~umask  # a plain file's mode, not the temp file's 0600
 
 
-def test_write_refuses_bad_layer_names_and_non_finite(tmp_path):
-    vm = VectorMap.from_segments([[0, 0, 1, 0]], layer_names=("a/b",))
-    with pytest.raises(MapError, match="not allowed in DXF"):
-        write_dxf(vm, tmp_path / "x.dxf")
+def test_write_renames_bad_layer_names_and_refuses_non_finite(tmp_path):
+    # issue 13, item 10: a layer name DXF does not allow is written under a valid one, reported
+    vm = VectorMap.from_segments([[0, 0, 1, 0], [0, 1, 1, 1]], layer_ids=[0, 1], layer_names=("a/b", "a_b"))
+    renamed = write_dxf(vm, tmp_path / "x.dxf")
+    assert renamed == {"a/b": "a_b-2"}  # "a_b" is taken by the other layer
+    back = read_dxf(tmp_path / "x.dxf", clean=False, orient_outlines=False)
+    assert sorted(back.layer_names) == ["a_b", "a_b-2"]
+    (tmp_path / "x.dxf").unlink()
     bad = VectorMap(np.array([[0.0, 0.0]]), np.array([[np.nan, 1.0]]))
     with pytest.raises(MapError, match="non-finite"):
         write_dxf(bad, tmp_path / "y.dxf")

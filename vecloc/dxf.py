@@ -15,7 +15,9 @@ references, arcs and damaged sections. :func:`read_dxf` turns one into a :class:
    winding, then free-space seed points if given; clean up; report everything in ``vm.meta["dxf"]``.
 
 :func:`write_dxf` writes one LINE per vector (start to end, so the direction survives), on the
-vector's layer, in metres (``$INSUNITS`` = 6), atomically.
+vector's layer, in metres (``$INSUNITS`` = 6), atomically. A layer name DXF does not allow
+(``Couch/Benches``: ``<>/\":;?*|=``` and control characters) is written under a valid one
+(``Couch_Benches``), reported, so every map that was read can be written.
 """
 
 from __future__ import annotations
@@ -47,8 +49,10 @@ from vecloc.vmap import VectorMap
 __all__ = [
     "CURVE_TYPES",
     "LINEAR_TYPES",
+    "TRUNCATED",
     "UNITS_TO_M",
     "DxfReport",
+    "dxf_layer_names",
     "layer_matches",
     "layer_patterns",
     "list_layers",
@@ -116,6 +120,7 @@ class DxfReport:
     cleanup: dict = field(default_factory=dict)
     vectors: int = 0
     bbox_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    truncated: bool = False  # the file ends without EOF: its last part is missing
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -169,6 +174,10 @@ def _ezdxf_messages():
         logger.propagate = propagate
 
 
+TRUNCATED = "file ends without EOF"
+"""How the repair of a truncated file starts (``DxfReport.truncated``)."""
+
+
 def _close_truncated(data: bytes) -> tuple[bytes, str | None]:
     """A text DXF cut short (no EOF tag) loses its last section in recover mode: close it first.
 
@@ -188,7 +197,7 @@ def _close_truncated(data: bytes) -> tuple[bytes, str | None]:
     fixed = b"\n".join(lines[: 2 * last]) + b"\n  0\nENDSEC\n  0\nEOF\n"
     return (
         fixed,
-        f"file ends without EOF (truncated?): dropped the incomplete entity at line {2 * last + 1} and closed it",
+        f"{TRUNCATED} (truncated?): dropped the incomplete entity at line {2 * last + 1} and closed it",
     )
 
 
@@ -480,6 +489,7 @@ def read_dxf(
         scale_to_m=scale,
         repairs=list(repairs),
         errors=list(errors),
+        truncated=any(r.startswith(TRUNCATED) for r in repairs),
     )
     acc = _Walk(chord_tol=chord_tol_m / scale)
     with _ezdxf_messages() as walk_messages:
@@ -601,29 +611,57 @@ def read_dxf(
 
 
 # -- writing -------------------------------------------------------------------------------------
-_BAD_LAYER_CHARS = re.compile(r'[<>/\\":;?*|=`]')
+_BAD_LAYER_CHARS = re.compile(r'[<>/\\":;?*|=`\x00-\x1f\x7f]')
 
 
-def write_dxf(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
-    """Write a map as DXF R2010: one LINE per vector (start -> end) on its layer, metres, atomically."""
+def dxf_layer_names(names: Sequence[str]) -> dict[str, str]:
+    """For each layer name, the name it gets in a DXF file: itself when DXF allows it, else with
+    every character DXF does not allow replaced by ``_`` (``"Couch/Benches"`` -> ``"Couch_Benches"``),
+    made unique (case-insensitively, as DXF compares layer names) with ``-2``, ``-3``, ...; an
+    empty name becomes ``"0"`` unless taken."""
+    out: dict[str, str] = {}
+    taken = {n.casefold() for n in names if n and is_valid_layer_name(n) and not _BAD_LAYER_CHARS.search(n)}
+    for name in names:
+        if name in out:
+            continue
+        if name and is_valid_layer_name(name) and not _BAD_LAYER_CHARS.search(name):
+            out[name] = name
+            continue
+        base = _BAD_LAYER_CHARS.sub("_", name).strip() or "0"
+        new, k = base, 1
+        while new.casefold() in taken:
+            k += 1
+            new = f"{base}-{k}"
+        taken.add(new.casefold())
+        out[name] = new
+    return out
+
+
+def write_dxf(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = False) -> dict[str, str]:
+    """Write a map as DXF R2010: one LINE per vector (start -> end) on its layer, metres, atomically.
+
+    Returns the layers written under another name (``{map name: DXF name}``, see
+    :func:`dxf_layer_names`); each is also logged as a warning.
+    """
     p = Path(path)
     if p.exists() and not overwrite:
         raise MapError(f"{p} exists; refusing to overwrite it (use --force)")
     seg = vm.segments
     if not np.isfinite(seg).all():
         raise MapError("the map has non-finite coordinates; nothing written")
-    for name in vm.layer_names:
-        if not name or not is_valid_layer_name(name):
-            raise MapError(f"layer name {name!r} is not allowed in DXF (characters {_BAD_LAYER_CHARS.pattern})")
+    mapping = dxf_layer_names(vm.layer_names)
+    renamed = {a: b for a, b in mapping.items() if a != b}
+    for a, b in renamed.items():
+        logging.getLogger(__name__).warning("%s: layer %r is written as %r (not a valid DXF layer name)", p, a, b)
+    names = tuple(mapping[n] for n in vm.layer_names)
     with _ezdxf_messages():  # ezdxf logs what it sets up; nothing for the user
         doc = ezdxf.new("R2010", setup=False)
         doc.units = 6  # $INSUNITS: metres
         doc.header["$MEASUREMENT"] = 1  # metric
-        for name in vm.layer_names:
+        for name in names:
             if name not in doc.layers:
                 doc.layers.add(name)
         msp = doc.modelspace()
-        names = vm.layer_names
         for (x1, y1, x2, y2), li in zip(seg.tolist(), vm.layer_ids.tolist()):
             msp.add_line((x1, y1), (x2, y2), dxfattribs={"layer": names[li]})
         if len(vm):
@@ -646,3 +684,4 @@ def write_dxf(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return renamed

@@ -182,7 +182,11 @@ class VectorMap:
                 [float(a), float(b), float(c), float(d), int(li)]
                 for (a, b, c, d), li in zip(self.segments.tolist(), self.layer_ids.tolist(), strict=True)
             ],
-            "meta": {k: v for k, v in self.meta.items() if isinstance(v, str | int | float | bool | list | dict)},
+            "meta": {
+                k: v
+                for k, v in self.meta.items()
+                if isinstance(v, str | int | float | bool | list | dict) and k not in ("units_read", "scale_to_m")
+            },
         }
 
     @classmethod
@@ -222,6 +226,8 @@ class VectorMap:
             except OverflowError as err:  # an integer beyond any float
                 raise MapError(f"map vector {i} holds a coordinate beyond any map") from err
             layer = row[4] if len(row) == 5 else 0
+            if isinstance(layer, float) and layer.is_integer() and abs(layer) < 2**31:
+                layer = int(layer)  # 1.0 from a writer that has no integers
             if not isinstance(layer, int) or not 0 <= layer < len(layers):
                 raise MapError(
                     f"map vector {i}: layer {_short(layer)} is not an index into 'layers' (0-{len(layers) - 1})"
@@ -230,9 +236,10 @@ class VectorMap:
         meta = data.get("meta") or {}
         if not isinstance(meta, dict):
             raise MapError("map JSON 'meta' must be an object")
+        meta = {k: v for k, v in meta.items() if k not in ("units_read", "scale_to_m")}  # this file's, not a source's
         if scale != 1.0:
             seg = seg * scale
-            meta = {**meta, "units_read": units.lower(), "scale_to_m": scale}
+            meta.update(units_read=units.lower(), scale_to_m=scale)
         return cls.from_segments(seg, layer_ids=ids, layer_names=tuple(layers), meta=meta, drop_invalid=drop_invalid)
 
 
@@ -332,19 +339,23 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
     return vm
 
 
-def save_map(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
-    """Write a map as ``.json`` or ``.dxf``, atomically (temp file + rename); never over a file unless asked."""
+def save_map(vm: VectorMap, path: str | os.PathLike[str], *, overwrite: bool = False) -> dict[str, str]:
+    """Write a map as ``.json`` or ``.dxf``, atomically (temp file + rename); never over a file unless asked.
+
+    Returns the layers a DXF file holds under another name (``{map name: DXF name}``: names DXF
+    does not allow, see :func:`vecloc.dxf.dxf_layer_names`); empty for JSON.
+    """
     p = Path(path)
     if p.exists() and not overwrite:
         raise MapError(f"{p} exists; refusing to overwrite it (use --force)")
     if p.suffix.lower() == ".dxf":
         from vecloc.dxf import write_dxf
 
-        write_dxf(vm, p, overwrite=overwrite)
-        return
+        return write_dxf(vm, p, overwrite=overwrite)
     try:
         with AtomicFile(p, overwrite=overwrite) as out:
             json.dump(vm.to_json_dict(), out.fh)
             out.fh.write("\n")
     except OutputError as err:
         raise MapError(str(err)) from err
+    return {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import sys
@@ -14,6 +15,7 @@ import numpy as np
 from vecloc.errors import MapError
 
 _FORMATS = (".dxf", ".json")
+log = logging.getLogger(__name__)
 
 
 def _xy(text: str) -> tuple[float, float]:
@@ -72,6 +74,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     conv.add_argument("output", type=Path, help="map file to write (.dxf or .json)")
     _add_map_options(conv)
     conv.add_argument("--force", action="store_true", help="overwrite the output file, even if it is the input")
+    conv.add_argument(
+        "--accept-truncated",
+        action="store_true",
+        help="convert a DXF file that ends without EOF (its last part is missing) instead of refusing it",
+    )
     conv.set_defaults(func=_convert)
 
 
@@ -103,7 +110,7 @@ def load_map_for_cli(path: Path, args: argparse.Namespace):
         )
         return vm, vm.meta.get("dxf")
     if args.units:
-        raise MapError("--units applies to DXF input only (JSON maps are in metres)")
+        raise MapError("--units applies to DXF input only (a JSON map gives its units in its 'units' field)")
     try:
         vm = load_map(path)
     except MapError as err:
@@ -154,9 +161,9 @@ def _summary(path: Path, vm, rep: dict | None) -> dict:
         "bbox_m": [x0, y0, x1, y1],
         "size_m": [x1 - x0, y1 - y0],
         "total_length_m": float(vm.lengths_m.sum()),
-        "units": rep["units"] if rep else "m",
+        "units": rep["units"] if rep else vm.meta.get("units_read", "m"),
         "units_source": rep["units_source"] if rep else "json",
-        "scale_to_m": rep["scale_to_m"] if rep else 1.0,
+        "scale_to_m": rep["scale_to_m"] if rep else float(vm.meta.get("scale_to_m", 1.0)),
         "layers_used": list(vm.layer_names),
         "layers": layers,
         "problems": problems,
@@ -225,8 +232,21 @@ def _convert(args: argparse.Namespace) -> int:
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise MapError(f"output directory {parent} does not exist")
-    vm, _ = load_map_for_cli(inp, args)  # read fully before anything is written
-    save_map(vm, out, overwrite=args.force)
+    vm, rep = load_map_for_cli(inp, args)  # read fully before anything is written
+    if rep is not None:
+        for what in ("repairs", "errors", "warnings"):
+            for item in rep.get(what, []):
+                log.warning("%s: %s", inp, item)
+        if rep.get("truncated") and not args.accept_truncated:
+            raise MapError(
+                f"{inp} ends without EOF (truncated?): the map would miss the file's last part "
+                f"({len(vm)} vectors read); give --accept-truncated to convert it anyway"
+            )
+        if rep.get("truncated"):
+            log.warning("%s is truncated: %s holds only the %d vectors read before the cut", inp, out, len(vm))
+    renamed = save_map(vm, out, overwrite=args.force) or {}
     x0, y0, x1, y1 = vm.bbox_m
     print(f"{inp} -> {out}: {len(vm)} vectors on {len(vm.layer_names)} layer(s), {x1 - x0:.2f} x {y1 - y0:.2f} m")
+    for a, b in renamed.items():
+        print(f"  layer {a!r} written as {b!r} (not a valid DXF layer name)")
     return 0
