@@ -34,6 +34,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     real.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
     real.set_defaults(func=_real)
 
+    fz = bsub.add_parser("fuzz", help="hypothesis against the CARMEN, bag, DXF, JSON map and LMS200 readers")
+    fz.add_argument("--cases", type=int, default=10_000, help="cases per reader (default 10,000)")
+    fz.add_argument("--readers", nargs="+", default=None, help="carmen bag dxf json lms200 (default: all)")
+    fz.add_argument("--seed", type=int, default=0)
+    fz.add_argument("--out", type=Path, default=None, help="write fuzz.json and the crashing inputs here")
+    fz.set_defaults(func=_fuzz)
+
+    mc = bsub.add_parser("mapclean", help="time and peak memory of map clean-up on long lines over many short ones")
+    mc.add_argument("--short", type=int, default=100_000, help="short lines (default 100,000)")
+    mc.add_argument("--long", type=int, default=300, help="long lines across the map (default 300)")
+    mc.add_argument("--size", type=float, default=300.0, help="side of the square map [m] (default 300)")
+    mc.add_argument("--seed", type=int, default=0)
+    mc.add_argument("--stages", nargs="+", default=None, help="load clean clean-split matching-view (default: all)")
+    mc.add_argument("--out", type=Path, default=None, help="write mapclean.json here (a directory)")
+    mc.set_defaults(func=_mapclean)
+
     for name, quick in (("quick", True), ("paper", False)):
         q = bsub.add_parser(name, help=("small" if quick else "full") + " reproduction of the paper's experiments")
         q.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
@@ -88,5 +104,17 @@ def _real(args: argparse.Namespace) -> int:
 
 def _paper(args: argparse.Namespace) -> int:
     from vecloc.bench.paper import main
+
+    return main(args)
+
+
+def _fuzz(args: argparse.Namespace) -> int:
+    from vecloc.bench.fuzz import main
+
+    return main(args)
+
+
+def _mapclean(args: argparse.Namespace) -> int:
+    from vecloc.bench.mapclean import main
 
     return main(args)
