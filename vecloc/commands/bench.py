@@ -34,6 +34,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     real.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
     real.set_defaults(func=_real)
 
+    rob = bsub.add_parser(
+        "robustness",
+        help="the localizer over the wide simulated suite (20 floor plans, clutter, noise, kidnapping, no odometry)",
+    )
+    rob.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md)")
+    rob.add_argument(
+        "--quick", action="store_true", help="seed 0 of every kind, 10 %% odometry noise, runs cut to 2,500 scans"
+    )
+    rob.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    rob.add_argument(
+        "--suite", choices=("odom", "bare", "kidnap", "all"), default="all", help="which runs (default all)"
+    )
+    rob.add_argument("--worlds", nargs="+", metavar="KIND[-SEED]", help="only these worlds, e.g. corridor office-3")
+    rob.add_argument("--max-scans", type=int, default=None, help="cut every run to this many scans")
+    rob.add_argument(
+        "--no-cache", action="store_true", help="generate the worlds afresh (default: kept in ~/.cache/vecloc/worlds)"
+    )
+    rob.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    rob.set_defaults(func=_robustness)
+
     fz = bsub.add_parser("fuzz", help="hypothesis against the CARMEN, bag, DXF, JSON map and LMS200 readers")
     fz.add_argument("--cases", type=int, default=10_000, help="cases per reader (default 10,000)")
     fz.add_argument("--readers", nargs="+", default=None, help="carmen bag dxf json lms200 (default: all)")
@@ -98,6 +118,12 @@ def _extract(args: argparse.Namespace) -> int:
 
 def _real(args: argparse.Namespace) -> int:
     from vecloc.bench.real import main
+
+    return main(args)
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    from vecloc.bench.robustness import main
 
     return main(args)
 

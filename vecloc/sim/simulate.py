@@ -1,7 +1,10 @@
 """A differential-drive robot with a SICK LMS200 driving a path through a simulated world.
 
 Motion: the waypoint polyline is smoothed with circular arcs at its corners and driven at constant
-speed; the true pose at each scan time lies on that curve, heading along its tangent.
+speed; the true pose at each scan time lies on that curve, heading along its tangent. With a turn
+rate limit (``max_turn_rate_radps > 0``) the robot slows down on arcs it would otherwise turn
+faster on, and turns in place, at the limit, at corners it cannot round (a reversal, or every
+corner with ``turn_radius_m = 0``); without one (the default) it drives as before.
 
 Odometry (the paper's Sec. 3.1 model): between two scans each wheel turns through
 ``d_r = ds + dtheta b / 2`` and ``d_l = ds - dtheta b / 2`` (b = wheel base); the encoders read
@@ -21,7 +24,7 @@ The obstacle ratio is the paper's: the share of valid returns that hit objects a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,7 +34,15 @@ from vecloc.sim.raycast import raycast
 from vecloc.sim.worlds import World
 from vecloc.vmap import VectorMap
 
-__all__ = ["FLOOR_HIT", "SimConfig", "SimError", "SimRun", "lms200_config", "simulate_run"]
+__all__ = [
+    "FLOOR_HIT",
+    "SimConfig",
+    "SimError",
+    "SimRun",
+    "lms200_config",
+    "simulate_run",
+    "with_odometry_noise",
+]
 
 #: hit id of a beam that reached the floor (tilted scanner)
 FLOOR_HIT = -2
@@ -62,6 +73,7 @@ class SimConfig:
     tilt_deg: float = 0.0
     sensor_height_m: float = 1.69
     seed: int = 0
+    max_turn_rate_radps: float = 0.0  # 0: no limit (arcs at full speed; a corner it cannot round is a jump)
 
     def __post_init__(self) -> None:
         if self.angular_res_deg not in (0.25, 0.5, 1.0):
@@ -80,6 +92,7 @@ class SimConfig:
             "turn_radius_m": 0 <= self.turn_radius_m <= 10,
             "tilt_deg": 0 <= self.tilt_deg < 90,
             "sensor_height_m": 0 < self.sensor_height_m <= 10,
+            "max_turn_rate_radps": 0 <= self.max_turn_rate_radps <= 20,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -139,17 +152,23 @@ class SimRun:
 # -- the path -----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Piece:
-    kind: str  # "line" or "arc"
+    kind: str  # "line", "arc" or "turn" (in place)
     s0: float  # arc length at its start [m]
     length: float
     p0: tuple[float, float]
     heading0: float
     curvature: float  # 1/m, signed (left turns positive)
+    turn_rad: float = 0.0  # heading change of a turn in place, signed
 
 
-def _smooth_path(path_xy: np.ndarray, radius_m: float) -> list[_Piece]:
+#: corners whose rounding radius would be below this are turned in place (``in_place_turns``) [m]
+_MIN_ARC_RADIUS_M = 1e-3
+
+
+def _smooth_path(path_xy: np.ndarray, radius_m: float, *, in_place_turns: bool = False) -> list[_Piece]:
     """Lines and circular arcs: each inner corner of the polyline is rounded with ``radius_m``
-    (smaller where the legs are short)."""
+    (smaller where the legs are short). With ``in_place_turns`` a corner that cannot be rounded
+    (radius under 1 mm: a reversal, or ``radius_m = 0``) is a turn in place at its vertex."""
     p = np.asarray(path_xy, float)
     keep = np.r_[True, np.hypot(*np.diff(p, axis=0).T) > 1e-9]
     p = p[keep]
@@ -172,6 +191,8 @@ def _smooth_path(path_xy: np.ndarray, radius_m: float) -> list[_Piece]:
         limit = 0.5 * min(lengths[i - 1], lengths[i])
         if t > limit:
             t, r = limit, limit / math.tan(abs(dth) / 2)
+        if in_place_turns and r < _MIN_ARC_RADIUS_M:
+            t, r = 0.0, 0.0
         cut[i], turn[i], rad[i] = t, dth, r
     pieces: list[_Piece] = []
     s = 0.0
@@ -185,7 +206,9 @@ def _smooth_path(path_xy: np.ndarray, radius_m: float) -> list[_Piece]:
         if i + 1 < n and turn[i + 1] != 0.0:
             b = p[i + 1] - cut[i + 1] * u
             arc = rad[i + 1] * abs(turn[i + 1])
-            if arc > 1e-12:
+            if in_place_turns and rad[i + 1] == 0.0:
+                pieces.append(_Piece("turn", s, 0.0, (b[0], b[1]), heads[i], 0.0, float(turn[i + 1])))
+            elif arc > 1e-12:
                 pieces.append(_Piece("arc", s, arc, (b[0], b[1]), heads[i], math.copysign(1 / rad[i + 1], turn[i + 1])))
                 s += arc
     return pieces
@@ -208,6 +231,37 @@ def _pose_on(pieces: list[_Piece], s: float) -> tuple[float, float, float]:
     return (x0 + (math.sin(h) - math.sin(h0)) / k, y0 - (math.cos(h) - math.cos(h0)) / k, h)
 
 
+def _timed_poses(pieces: list[_Piece], cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scan times (K,), arc length (K,) and poses (K, 3) when the turn rate is limited: lines at
+    ``speed_mps``, arcs at ``min(speed_mps, max_turn_rate_radps * radius)``, turns in place at the limit."""
+    rate = cfg.max_turn_rate_radps
+    dur = []
+    for q in pieces:
+        if q.kind == "turn":
+            dur.append(abs(q.turn_rad) / rate)
+        elif q.kind == "arc":
+            dur.append(q.length / min(cfg.speed_mps, rate / abs(q.curvature)))
+        else:
+            dur.append(q.length / cfg.speed_mps)
+    ends = np.cumsum(dur)
+    starts = ends - np.asarray(dur)
+    n = math.floor(ends[-1] / cfg.scan_period_s) + 1
+    times = cfg.scan_period_s * np.arange(n)
+    idx = np.minimum(np.searchsorted(ends, times, side="left"), len(pieces) - 1)
+    s_along = np.empty(n)
+    poses = np.empty((n, 3))
+    for k, (t, i) in enumerate(zip(times, idx)):
+        q = pieces[i]
+        f = min(max((t - starts[i]) / dur[i], 0.0), 1.0) if dur[i] > 0 else 1.0
+        if q.kind == "turn":
+            s_along[k] = q.s0
+            poses[k] = (q.p0[0], q.p0[1], q.heading0 + f * q.turn_rad)
+        else:
+            s_along[k] = q.s0 + f * q.length
+            poses[k] = _pose_on([q], float(s_along[k]))
+    return times, s_along, poses
+
+
 def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
@@ -219,6 +273,30 @@ def _integrate_arc(pose: tuple[float, float, float], ds: float, dth: float) -> t
         return (x + ds * math.cos(th), y + ds * math.sin(th), th)
     r = ds / dth
     return (x + r * (math.sin(th + dth) - math.sin(th)), y - r * (math.cos(th + dth) - math.cos(th)), _wrap(th + dth))
+
+
+def _read_odometry(start_xyt, wheel_true: np.ndarray, cfg: SimConfig, rng: np.random.Generator):
+    """Wheel travel as the encoders read it (``odom_noise_frac`` of each wheel's travel) and the
+    odometry poses integrated from it, starting at ``start_xyt``."""
+    b = cfg.wheel_base_m
+    noise = rng.standard_normal(wheel_true.shape)
+    wheel_read = wheel_true + cfg.odom_noise_frac * np.abs(wheel_true) * noise
+    x0, y0, th0 = (float(v) for v in start_xyt)
+    odom = [(x0, y0, th0)]
+    for dr, dl in wheel_read:
+        odom.append(_integrate_arc(odom[-1], (dr + dl) / 2, (dr - dl) / b))
+    return wheel_read, odom
+
+
+def with_odometry_noise(run: SimRun, odom_noise_frac: float) -> SimRun:
+    """``run`` with its odometry read at another wheel noise: the run :func:`simulate_run` makes
+    with that ``odom_noise_frac`` and the same seed (same scans and truth), without casting the
+    scans again."""
+    cfg = replace(run.config, odom_noise_frac=float(odom_noise_frac))
+    rng_odom = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(2)[0])
+    wheel_read, odom = _read_odometry(run.truth_xyt[0], run.wheel_true_m, cfg, rng_odom)
+    scans = [replace(s, odom_pose=o) for s, o in zip(run.scans, odom, strict=True)]
+    return replace(run, scans=scans, config=cfg, wheel_read_m=wheel_read)
 
 
 # -- the sensor ---------------------------------------------------------------------------------------
@@ -243,14 +321,20 @@ def simulate_run(world: World, config: SimConfig | None = None, *, max_scans: in
     ones of the full run).
     """
     cfg = config or SimConfig()
-    pieces = _smooth_path(world.path_xy, cfg.turn_radius_m)
-    total = pieces[-1].s0 + pieces[-1].length
-    n = math.floor(total / (cfg.speed_mps * cfg.scan_period_s)) + 1
-    if max_scans is not None:
-        n = max(1, min(n, int(max_scans)))
-    times = cfg.scan_period_s * np.arange(n)
-    s_along = np.minimum(cfg.speed_mps * times, total)
-    truth = np.array([_pose_on(pieces, float(s)) for s in s_along])
+    limited = cfg.max_turn_rate_radps > 0
+    pieces = _smooth_path(world.path_xy, cfg.turn_radius_m, in_place_turns=limited)
+    if limited:
+        times, s_along, truth = _timed_poses(pieces, cfg)
+        n = times.shape[0] if max_scans is None else max(1, min(times.shape[0], int(max_scans)))
+        times, s_along, truth = times[:n], s_along[:n], truth[:n]
+    else:
+        total = pieces[-1].s0 + pieces[-1].length
+        n = math.floor(total / (cfg.speed_mps * cfg.scan_period_s)) + 1
+        if max_scans is not None:
+            n = max(1, min(n, int(max_scans)))
+        times = cfg.scan_period_s * np.arange(n)
+        s_along = np.minimum(cfg.speed_mps * times, total)
+        truth = np.array([_pose_on(pieces, float(s)) for s in s_along])
     truth[:, 2] = np.arctan2(np.sin(truth[:, 2]), np.cos(truth[:, 2]))
 
     # independent streams: odometry and sensor noise do not shift when one of them changes
@@ -262,11 +346,7 @@ def simulate_run(world: World, config: SimConfig | None = None, *, max_scans: in
     ds = np.diff(s_along)
     dth = np.array([_wrap(t1 - t0) for t0, t1 in zip(truth[:-1, 2], truth[1:, 2])])
     wheel_true = np.column_stack([ds + dth * b / 2, ds - dth * b / 2])
-    noise = rng_odom.standard_normal(wheel_true.shape)
-    wheel_read = wheel_true + cfg.odom_noise_frac * np.abs(wheel_true) * noise
-    odom = [tuple(float(v) for v in truth[0])]
-    for dr, dl in wheel_read:
-        odom.append(_integrate_arc(odom[-1], (dr + dl) / 2, (dr - dl) / b))
+    wheel_read, odom = _read_odometry(truth[0], wheel_true, cfg, rng_odom)
 
     # scans
     segs = world.segments_xy
