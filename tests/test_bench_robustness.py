@@ -92,13 +92,15 @@ def test_targets_pass_and_fail_per_run():
         _rec("bare", id="e", mean_position_error_m=0.019),
         _rec("kidnap", id="f", kidnaps=[{"time_to_lost_s": 0.5, "time_to_recovered_s": 2.0}]),
         _rec("kidnap", id="g", kidnaps=[{"time_to_lost_s": None, "time_to_recovered_s": 2.0}]),
+        # lost already before it was lifted: no pass for reporting it
+        _rec("kidnap", id="h", kidnaps=[{"error_at_lift_m": 2.0, "time_to_lost_s": 0.0, "time_to_recovered_s": 1.0}]),
     ]
     res = {(t["suite"], t["target"]): t for t in check_targets(runs)}
     assert res[("odom", "mean")]["failed_runs"] == ["c", "d"] and not res[("odom", "mean")]["pass"]
     assert res[("odom", "max")]["failed_runs"] == ["d"]
     assert res[("bare", "mean")]["pass"] and res[("bare", "lost")]["pass"]
-    assert res[("kidnap", "lost_1s")]["failed_runs"] == ["g"]
-    assert res[("kidnap", "recovered_3s")]["pass"] and res[("kidnap", "recovered_3s")]["runs"] == 2
+    assert res[("kidnap", "lost_1s")]["failed_runs"] == ["g", "h"]
+    assert res[("kidnap", "recovered_3s")]["failed_runs"] == ["h"] and res[("kidnap", "recovered_3s")]["runs"] == 3
 
 
 def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
@@ -123,7 +125,7 @@ def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
     assert recs[0]["scans"] == 1800 and recs[0]["scan_rate_hz"] == pytest.approx(37.54, abs=0.01)
     (k,) = recs[2]["kidnaps"]
     assert 2.0 <= k["distance_m"] <= 10.0 and k["t_put_down_s"] > k["t_lift_s"]
-    assert k["time_to_recovered_s"] == 0.0 and k["time_to_lost_s"] is None
+    assert k["time_to_recovered_s"] == 0.0 and k["time_to_lost_s"] is None and k["error_at_lift_m"] == 0.0
     assert recs[2]["scans"] < 1800  # the carried stretch is cut out
     res = {(t["suite"], t["target"]): t["pass"] for t in check_targets(recs)}
     assert all(v for (s, _), v in res.items() if s == "odom")

@@ -11,7 +11,8 @@ started at the true start pose.
 - ``bare``: no odometry (a bare scanner), at 10 Hz / 0.3 m/s and 37.5 Hz / 1.0 m/s.
 - ``kidnap``: the ``odom`` run at 10 % noise with up to two kidnappings
   (:mod:`vecloc.sim.kidnap`: carried 2-10 m at 1 m/s, no scans and no odometry meanwhile). The
-  times are counted from the put-down, the first scan after the carry.
+  times are counted from the put-down, the first scan after the carry. A kidnapping passes only
+  if the localizer was tracking (error under 0.3 m) when the robot was lifted.
 
 Per run: mean and max position error, mean heading error, the share of scans whose error lies
 inside the reported 3 sigma (x, y, theta each and all three at once), lost scans (error > 0.5 m),
@@ -153,6 +154,15 @@ def _low(r: dict) -> bool:
     return r["target_ratio"] < 0.4
 
 
+def _kidnaps_ok(r: dict, key: str, limit_s: float) -> bool:
+    """Every kidnapping of the run: tracked before the lift (error under 0.3 m) and ``key`` within
+    ``limit_s`` of the put-down."""
+    ks = r["kidnaps"]
+    return bool(ks) and all(
+        k.get("error_at_lift_m", 0.0) < RECOVERED_M and k[key] is not None and k[key] <= limit_s for k in ks
+    )
+
+
 TARGETS = (
     Target(
         "odom",
@@ -179,20 +189,14 @@ TARGETS = (
     Target(
         "kidnap",
         "lost_1s",
-        "`lost` reported within 1 s of the put-down",
-        lambda r: (
-            bool(r["kidnaps"])
-            and all(k["time_to_lost_s"] is not None and k["time_to_lost_s"] <= 1.0 for k in r["kidnaps"])
-        ),
+        "`lost` reported within 1 s of the put-down (tracked before the lift)",
+        lambda r: _kidnaps_ok(r, "time_to_lost_s", 1.0),
     ),
     Target(
         "kidnap",
         "recovered_3s",
-        "pose recovered (error < 0.3 m for good) within 3 s of the put-down",
-        lambda r: (
-            bool(r["kidnaps"])
-            and all(k["time_to_recovered_s"] is not None and k["time_to_recovered_s"] <= 3.0 for k in r["kidnaps"])
-        ),
+        "pose recovered (error < 0.3 m for good) within 3 s of the put-down (tracked before the lift)",
+        lambda r: _kidnaps_ok(r, "time_to_recovered_s", 3.0),
     ),
 )
 
@@ -355,7 +359,8 @@ def _record(g: Group, suite: str, run, world, **extra) -> dict:
         ks = []
         for i, ev in enumerate(events):
             t_end = events[i + 1]["t_lift_s"] if i + 1 < len(events) else math.inf
-            ks.append(ev | kidnap_metrics(run.times_s, pos_err, est["status"], ev["t_put_down_s"], t_end))
+            before = {"error_at_lift_m": float(pos_err[ev["index_lift"]])}
+            ks.append(ev | before | kidnap_metrics(run.times_s, pos_err, est["status"], ev["t_put_down_s"], t_end))
         rec["kidnaps"] = ks
         del rec["kidnap_events"]
     return rec
@@ -385,6 +390,7 @@ def run_group(g: Group) -> list[dict]:
                 {
                     "t_lift_s": k.t_lift_s,
                     "t_put_down_s": k.t_put_down_s,
+                    "index_lift": k.index_lift,
                     "distance_m": k.distance_m,
                     "pose_put_down": list(k.pose_put_down),
                 }
@@ -421,7 +427,7 @@ def _table(runs: list[dict], suite: str) -> list[str]:
     head = "| run | obstacle ratio | scans | mean [mm] | max [mm] | heading [deg] | inside 3 sigma x / y / theta / all [%] "
     head += "| lost | status | step median / p99 / max [ms] |"
     if suite == "kidnap":
-        head += " kidnaps: distance [m], to lost [s], to recovered [s] |"
+        head += " kidnaps: distance [m], error at the lift [m], to lost [s], to recovered [s] |"
     head += " fails |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in runs:
@@ -441,7 +447,8 @@ def _table(runs: list[dict], suite: str) -> list[str]:
         )
         if suite == "kidnap":
             ks = "; ".join(
-                f"{k['distance_m']:.1f}, {'-' if k['time_to_lost_s'] is None else format(k['time_to_lost_s'], '.2f')}, "
+                f"{k['distance_m']:.1f}, {k['error_at_lift_m']:.2f}, "
+                f"{'-' if k['time_to_lost_s'] is None else format(k['time_to_lost_s'], '.2f')}, "
                 f"{'-' if k['time_to_recovered_s'] is None else format(k['time_to_recovered_s'], '.2f')}"
                 for k in r["kidnaps"]
             )
