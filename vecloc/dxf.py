@@ -227,8 +227,11 @@ def _open(path: Path):
     with _ezdxf_messages() as messages:
         try:
             doc, auditor = recover.read(io.BytesIO(data))
-        except (DXFError, UnicodeDecodeError, ValueError, IndexError) as err:
-            raise MapError(f"{path} is damaged beyond repair: {str(err).splitlines()[0]}") from err
+        except Exception as err:
+            # ezdxf's recover mode and audit raise their own errors and any plain Python one (even
+            # AssertionError) on damaged bytes: all of them mean the file cannot be read
+            first = (str(err).splitlines() or [type(err).__name__])[0]
+            raise MapError(f"{path} is damaged beyond repair: {first}") from err
     repairs += [f.message for f in auditor.fixes]
     errors = [e.message for e in auditor.errors]
     return doc, repairs, errors, _few(messages)

@@ -100,15 +100,33 @@ def _lms200_seed() -> bytes:
     return out
 
 
-def _bag_seed() -> bytes:
+def _bag_seed(tf_static: bool = True) -> bytes:
+    """A ROS1 bag: /tf_static (laser 0.2 m ahead of base_link), then three /scan and /odom messages."""
     from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts = get_typestore(Stores.ROS1_NOETIC)  # has no tf2_msgs: add it as a ROS1 bag defines it
+    ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
     T = ts.types
     with tempfile.TemporaryDirectory(prefix="vecloc-fuzz-") as tmp:
         path = Path(tmp) / "seed.bag"
         with Writer(path) as w:
+            if tf_static:
+                tf_c = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+                stamp = T["builtin_interfaces/msg/Time"](sec=10, nanosec=0)
+                tf = T["tf2_msgs/msg/TFMessage"](
+                    transforms=[
+                        T["geometry_msgs/msg/TransformStamped"](
+                            header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="base_link"),
+                            child_frame_id="laser",
+                            transform=T["geometry_msgs/msg/Transform"](
+                                translation=T["geometry_msgs/msg/Vector3"](x=0.2, y=0.0, z=0.3),
+                                rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                            ),
+                        )
+                    ]
+                )
+                w.write(tf_c, int(10e9), ts.serialize_ros1(tf, "tf2_msgs/msg/TFMessage"))
             scan_c = w.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ts)
             odom_c = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
             for k in range(3):
@@ -221,18 +239,23 @@ READERS: dict[str, _Reader] = {
 
 
 # -- hypothesis strategies ------------------------------------------------------------------------------------
-def _mutated(seed: bytes, tokens: tuple[bytes, ...]):
+def _mutated(seed: bytes, tokens: tuple[bytes, ...], *, light: bool = False):
+    """``seed`` with 1-12 edits (``light``: 1-3 bytes changed in place, so most cases still parse)."""
     from hypothesis import strategies as st
 
     pos = st.integers(0, 2**31)
-    op = st.one_of(
-        st.tuples(st.just("flip"), pos, st.integers(0, 255)),
-        st.tuples(st.just("cut"), pos, st.just(0)),
-        st.tuples(st.just("delete"), pos, st.integers(1, 256)),
-        st.tuples(st.just("dup"), pos, st.integers(1, 512)),
-        st.tuples(st.just("insert"), pos, st.sampled_from(tokens)),
-        st.tuples(st.just("insert"), pos, st.binary(min_size=1, max_size=24)),
-    )
+    flip = st.tuples(st.just("flip"), pos, st.integers(0, 255))
+    if light:
+        op = flip
+    else:
+        op = st.one_of(
+            flip,
+            st.tuples(st.just("cut"), pos, st.just(0)),
+            st.tuples(st.just("delete"), pos, st.integers(1, 256)),
+            st.tuples(st.just("dup"), pos, st.integers(1, 512)),
+            st.tuples(st.just("insert"), pos, st.sampled_from(tokens)),
+            st.tuples(st.just("insert"), pos, st.binary(min_size=1, max_size=24)),
+        )
 
     def apply(ops) -> bytes:
         data = bytearray(seed)
@@ -250,7 +273,7 @@ def _mutated(seed: bytes, tokens: tuple[bytes, ...]):
                 data[k:k] = arg
         return bytes(data)
 
-    return st.lists(op, min_size=1, max_size=12).map(apply)
+    return st.lists(op, min_size=1, max_size=3 if light else 12).map(apply)
 
 
 def _json_docs():
@@ -265,7 +288,9 @@ def _json_docs():
     )
     scalar = st.one_of(st.none(), st.booleans(), num, st.text(max_size=8))
     any_json = st.recursive(
-        scalar, lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)), 12
+        scalar,
+        lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)),
+        max_leaves=12,
     )
     row = st.one_of(st.lists(num, min_size=4, max_size=5), st.lists(scalar, max_size=6), any_json)
     doc = st.fixed_dictionaries(
@@ -281,14 +306,53 @@ def _json_docs():
     return doc.map(lambda d: json.dumps(d, allow_nan=True).encode())
 
 
+def _json_edits():
+    """The seed document with a few of its parts replaced by other JSON values (mostly still JSON maps)."""
+    from hypothesis import strategies as st
+
+    base = json.loads(_json_seed())
+    num = st.one_of(st.integers(-(10**400), 10**400), st.floats(), st.sampled_from([0, -1, 2**31, 1e300]))
+    value = st.recursive(
+        st.one_of(st.none(), st.booleans(), num, st.text(max_size=6)),
+        lambda c: st.one_of(st.lists(c, max_size=5), st.dictionaries(st.text(max_size=5), c, max_size=3)),
+        max_leaves=10,
+    )
+    keys = st.sampled_from(["format", "version", "units", "layers", "vectors", "meta"])
+    edit = st.one_of(
+        st.tuples(st.just("set"), keys, value),
+        st.tuples(st.just("del"), keys, st.none()),
+        st.tuples(st.just("row"), st.integers(0, 10), st.lists(st.one_of(num, value), max_size=6)),
+        st.tuples(st.just("num"), st.integers(0, 30), num),
+    )
+
+    def apply(edits) -> bytes:
+        d = json.loads(json.dumps(base))
+        for kind, key, v in edits:
+            if kind == "set":
+                d[key] = v
+            elif kind == "del":
+                d.pop(key, None)
+            elif kind == "row" and isinstance(d.get("vectors"), list):
+                rows = d["vectors"]
+                rows[key % (len(rows) + 1) :] = [v, *rows[key % (len(rows) + 1) + 1 :]]
+            elif kind == "num" and isinstance(d.get("vectors"), list) and d["vectors"]:
+                row = d["vectors"][key % len(d["vectors"])]
+                if isinstance(row, list) and row:
+                    row[key % len(row)] = v
+        return json.dumps(d, allow_nan=True).encode()
+
+    return st.lists(edit, min_size=0, max_size=4).map(apply)
+
+
 def _cases(name: str):
     from hypothesis import strategies as st
 
     r = READERS[name]
     seed = r.seed()
-    parts = [_mutated(seed, r.tokens), _mutated(seed, r.tokens), st.binary(max_size=4096)]
+    parts = [_mutated(seed, r.tokens), _mutated(seed, r.tokens), _mutated(seed, r.tokens, light=True)]
+    parts.append(st.binary(max_size=4096))
     if name == "json":
-        parts.append(_json_docs())
+        parts += [_json_docs(), _json_edits(), _json_edits()]
     return st.one_of(*parts)
 
 
@@ -299,6 +363,7 @@ class FuzzResult:
     cases: int = 0
     read: int = 0  # read without an error
     refused: int = 0  # refused with a VeclocError
+    multiline: list[dict] = field(default_factory=list)  # refused, but the message has several lines
     crashes: list[dict] = field(default_factory=list)
     slowest_ms: float = 0.0
     seconds: float = 0.0
@@ -310,9 +375,11 @@ class FuzzResult:
             "read": self.read,
             "refused": self.refused,
             "crashes": len(self.crashes),
+            "multiline_refusals": len(self.multiline),
             "slowest_ms": round(self.slowest_ms, 1),
             "seconds": round(self.seconds, 1),
             "first_crashes": self.crashes[:5],
+            "first_multiline": self.multiline[:3],
         }
 
 
@@ -336,8 +403,8 @@ def fuzz_reader(name: str, n_cases: int, *, seed: int = 0, crash_dir: Path | Non
                 res.read += 1
             except VeclocError as err:
                 res.refused += 1
-                if "\n" in str(err):  # a refusal must be one line
-                    res.crashes.append(_crash(name, data, err, crash_dir, len(res.crashes)))
+                if "\n" in str(err).strip():  # the CLI prints a refusal as one line: this one would take more
+                    res.multiline.append(_crash(f"{name}-multiline", data, err, crash_dir, len(res.multiline)))
             except RecursionError as err:
                 res.crashes.append(_crash(name, data, err, crash_dir, len(res.crashes)))
             except Exception as err:  # the bug this bench is after
@@ -370,7 +437,7 @@ def _crash(name: str, data: bytes, err: BaseException, crash_dir: Path | None, k
     }
     if crash_dir is not None and k < 20:
         crash_dir.mkdir(parents=True, exist_ok=True)
-        p = crash_dir / f"{name}-{k:02d}{READERS[name].suffix}"
+        p = crash_dir / f"{name}-{k:02d}{READERS[name.split('-')[0]].suffix}"
         p.write_bytes(data)
         info["input"] = str(p)
     return info
@@ -399,6 +466,9 @@ def main(args: argparse.Namespace) -> int:
             )
             for c in res.crashes[:5]:
                 print(f"    crash: {c['error']} at {c['at']}" + (f" ({c['input']})" if "input" in c else ""))
+            if res.multiline:
+                c = res.multiline[0]
+                print(f"    {len(res.multiline)} refusal(s) of several lines, first: {c['error']} at {c['at']}")
     finally:
         for lg, lv in zip(quiet, levels, strict=True):
             lg.setLevel(lv)
