@@ -246,3 +246,22 @@ def test_matching_view_maps_every_vector_to_the_merged_one_holding_it():
         assert dist.max() < 0.011 and lam.min() > -1e-6 and lam.max() < 1 + 1e-6
     assert np.einsum("ij,ij->i", mm.unit_directions[view.origin], vm.unit_directions).min() > 0.999
     assert sorted(i for g in view.members for i in g) == list(range(len(vm)))
+
+
+def test_anything_ezdxf_raises_on_damaged_bytes_is_one_line(tmp_path, monkeypatch, capsys):
+    """Found by ``vecloc bench fuzz``: ezdxf's recover mode raised AttributeError and AssertionError
+    (from its audit of layouts) on mutated files."""
+    from ezdxf import recover
+
+    good = tmp_path / "p.dxf"
+    write_dxf(_plan(10), good)
+    for exc in (AttributeError("'DXFLayout' object has no attribute 'dxf'"), AssertionError("<class 'type'>")):
+
+        def broken(*a, exc=exc, **k):
+            raise exc
+
+        monkeypatch.setattr(recover, "read", broken)
+        with pytest.raises(MapError, match="damaged beyond repair"):
+            read_dxf(good)
+        assert main(["map", "info", str(good)]) == 1
+        _one_line_error(capsys, "damaged beyond repair")
