@@ -257,7 +257,7 @@ class Dashboard:
             self.gui_trial_go = gui.add_button("Run trial")
         with gui.add_folder("Log replay"):
             self.gui_log_path = gui.add_text(
-                "Log file", self.config.log_path or "", hint="a path in the workspace; upload other files"
+                "Log file", self._box_path(self.config.log_path), hint="a path in the workspace; upload other files"
             )
             self.gui_log_open = gui.add_button("Open log")
             self.gui_log_upload = gui.add_upload_button("Upload log", icon=None)
@@ -350,6 +350,13 @@ class Dashboard:
         def _(ev) -> None:
             self.export_current(self.gui_export_name.value.strip())
 
+    def _box_path(self, path: str | None) -> str:
+        """A path from the command line as a path box shows it: relative to the workspace when inside it."""
+        if not path:
+            return ""
+        p = Path(path).resolve()
+        return self.workspace.shown(p) if p.is_relative_to(self.workspace.root) else str(p)
+
     def _layers_option(self) -> list[str] | None:
         text = self.gui_map_layers.value.strip()
         return [s.strip() for s in text.split(",") if s.strip()] or None
@@ -376,7 +383,9 @@ class Dashboard:
                     self._param_inputs[(s.stage, s.name)] = self._param_input(s, values[s.stage][s.name])
         with gui.add_folder("Parameter files"):
             self.gui_params_path = gui.add_text(
-                "File", self.config.params_path or "params.json", hint="a .json or .toml file in the workspace"
+                "File",
+                self._box_path(self.config.params_path) or "params.json",
+                hint="a .json or .toml file in the workspace",
             )
             self.gui_params_save = gui.add_button("Save")
             self.gui_params_load = gui.add_button("Load")

@@ -40,7 +40,7 @@ def test_every_parameter_has_a_control_with_its_range(dash):
         assert h.value == s.default
         if hasattr(h, "min") and h.min is not None:
             assert (h.min, h.max) == (s.min, s.max)
-        assert s.unit in h.label
+        assert (s.unit in h.label) if s.kind is not bool else h.label == s.name  # a checkbox: on/off
 
 
 def test_a_change_redraws_and_is_timed(dash):
