@@ -180,3 +180,39 @@ def test_no_token_serves_other_interfaces_without_one(tmp_path_factory):
         assert _refused(port, origin="http://evil.example.com") == 403  # the Origin check stays
     finally:
         d.stop()
+
+
+def test_vecloc_serve_prints_the_address_with_its_token(tmp_path):
+    """The command line: off the loopback the printed address carries the token, as Jupyter's does."""
+    import re
+    import subprocess
+    import sys
+    import time
+
+    from app.measure import free_port
+
+    port = free_port()
+    serve = ["serve", "--host", "0.0.0.0", "--port", str(port), "--trial", "clean", "--max-scans", "20", "--paused"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vecloc.cli", *serve, "--workspace", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        lines: list[str] = []
+        deadline = time.monotonic() + 60
+        while not any(ln.startswith("workspace:") for ln in lines):
+            assert proc.poll() is None and time.monotonic() < deadline, "".join(lines)
+            lines.append(proc.stdout.readline())
+        text = "".join(lines)
+        m = re.search(rf"or http://127\.0\.0\.1:{port}/\?token=([0-9a-f]{{48}})", text)
+        assert m, text
+        assert f"workspace: {tmp_path.resolve()}" in text
+        token = m.group(1)
+        assert _get(f"http://127.0.0.1:{port}/")[0] == 403
+        assert _get(f"http://127.0.0.1:{port}/?token={token}")[0] == 302
+    finally:
+        proc.terminate()
+        proc.wait(20)
