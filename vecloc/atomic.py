@@ -100,7 +100,7 @@ class AtomicFile:
         fd, self._tmp = _temp_beside(self.path, ".part")
         self._done = False
         try:
-            self.fh: IO = os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""}))
+            self.fh: IO = os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="")
         except BaseException:
             os.close(fd)
             Path(self._tmp).unlink(missing_ok=True)
