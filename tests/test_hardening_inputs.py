@@ -265,3 +265,19 @@ def test_anything_ezdxf_raises_on_damaged_bytes_is_one_line(tmp_path, monkeypatc
             read_dxf(good)
         assert main(["map", "info", str(good)]) == 1
         _one_line_error(capsys, "damaged beyond repair")
+
+
+def test_an_entity_of_an_unknown_type_is_counted_not_a_crash(tmp_path, capsys):
+    """Found by ``vecloc bench fuzz``: an entity whose type name is damaged has no layer attribute."""
+    from vecloc.bench.fuzz import _dxf_seed
+
+    seed = _dxf_seed()  # a room, a pillar, an arc, a circle and a block reference, written by ezdxf
+    bad = tmp_path / "bad.dxf"
+    bad.write_bytes(seed.replace(b"\nLWPOLYLINE\n", b"\nLWPOLYLINEX\n", 1))
+    good = tmp_path / "good.dxf"
+    good.write_bytes(seed)
+    vm, ref = read_dxf(bad), read_dxf(good)
+    assert vm.meta["dxf"]["unsupported"] == {"LWPOLYLINEX": 1}
+    assert len(vm) == len(ref) - 4  # the pillar's four sides are gone, nothing else
+    assert main(["map", "info", str(bad)]) == 0
+    assert "LWPOLYLINEX x1" in capsys.readouterr().out

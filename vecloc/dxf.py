@@ -342,7 +342,10 @@ def _chords(e, kind: str, tol: float) -> tuple[np.ndarray, bool] | None:
 def _walk(entities, parent_layer: str | None, depth: int, acc: _Walk) -> None:
     for e in entities:
         kind = e.dxftype()
-        layer = str(e.dxf.get("layer", "0") or "0")
+        try:
+            layer = str(e.dxf.get("layer", "0") or "0")
+        except _ENTITY_ERRORS:  # an entity of an unknown (damaged) type has no layer attribute
+            layer = "0"
         if parent_layer is not None and layer == "0":
             layer = parent_layer  # CAD rule: layer-0 entities in a block take the reference's layer
         acc.count(acc.counts, layer, kind)
