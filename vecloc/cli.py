@@ -12,6 +12,7 @@ import contextlib
 import importlib
 import logging
 import os
+import re
 import signal
 import sys
 from importlib.metadata import entry_points
@@ -37,7 +38,15 @@ def _register_all(sub: argparse._SubParsersAction) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    """Usage errors are one line and exit code 1, like every other error of vecloc."""
+    """Usage errors are one line and exit code 1, like every other error of vecloc.
+
+    Values that start with a minus sign and a digit (``--init -1,2,0``, ``--orient-from -3.5,2``)
+    are values, not options, as users type them.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

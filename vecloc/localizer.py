@@ -409,8 +409,18 @@ class Localizer:
     """
 
     def __init__(
-        self, vector_map: VectorMap, params: LocalizerParams | None = None, init_pose=None, init_cov=None
+        self,
+        vector_map: VectorMap,
+        params: LocalizerParams | None = None,
+        init_pose=None,
+        init_cov=None,
+        *,
+        relocalizer=None,
     ) -> None:
+        """``init_pose`` (x, y, theta), or None: the first scan's odometry pose, or ``"global"``:
+        no pose, global localization finds it (:meth:`start_global`). ``relocalizer``: the global
+        localizer used to start and to recover when lost (a :class:`vecloc.globalloc.GlobalTracker`,
+        built for the map when first needed if not given)."""
         self.map = vector_map
         self.params = params or LocalizerParams()
         self.pose: np.ndarray | None = None
@@ -426,7 +436,18 @@ class Localizer:
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
         self._motion: tuple[float, tuple[float, float, float]] | None = None  # (dt, increment) last motion
         self._motion_now: tuple[float, tuple[float, float, float]] | None = None
-        if init_pose is not None:
+        self._relocalizer = relocalizer
+        self.searching = False  # no pose yet: global localization is gathering evidence
+        self._reloc_running = False
+        self._reloc_odom: tuple[float, float, float] | None = None
+        self._reloc_t: float | None = None
+        self._reloc_best: tuple[np.ndarray, np.ndarray] | None = None  # (winner, tracked pose) last search
+        self._reloc_count = 0  # consecutive searches that agreed on the winner
+        if isinstance(init_pose, str):
+            if init_pose != "global":
+                raise EstimationError(f"init_pose must be a pose, None or 'global', got {init_pose!r}")
+            self.start_global()
+        elif init_pose is not None:
             self.reset(init_pose, init_cov)
 
     def reset(self, pose, cov=None) -> None:
@@ -444,7 +465,20 @@ class Localizer:
         self._prev_vectors = None
         self._motion = self._motion_now = None
 
+    def start_global(self) -> None:
+        """Forget the pose: the next scans go to global localization until one hypothesis wins
+        (status ``global`` until then)."""
+        self.pose = None
+        self.cov = np.zeros((3, 3))
+        self.lost = False
+        self.searching = True
+        self._last_odom = None
+        self._last_t = None
+        self._stop_relocalizing()
+
     def set_map(self, vector_map: VectorMap) -> None:
+        if vector_map is not self.map:
+            self._relocalizer = None
         self.map = vector_map
 
     def set_params(self, params: LocalizerParams) -> None:
@@ -554,11 +588,18 @@ class Localizer:
         return predict(self.pose, self.cov, relative(self._last_odom, odom), self.params.motion)
 
     def step(self, scan: Scan) -> StepResult:
-        """Predict from the scan's odometry, correct with the scan, confirm, judge the health."""
+        """Predict from the scan's odometry, correct with the scan, confirm, judge the health;
+        when lost, look for the pose with global localization."""
+        if self.searching:
+            return self._step_global(scan)
         pose_pred, cov_pred = self.predict_for(scan)
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
         res = self._confirm(res)
         res = self._judge(res)
+        if self.lost and self.params.tracking.relocalize:
+            res = self._relocalize(scan, res)
+        elif self._reloc_running:
+            self._stop_relocalizing()
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
@@ -646,6 +687,120 @@ class Localizer:
             why = "pose too uncertain" if too_uncertain else "the map explains too little of the scans"
             return dataclasses.replace(res, status=Status.LOST, reason=f"{why}; {res.reason}".rstrip("; "))
         return res
+
+    # -- global localization: the start from nothing, and the way back when lost ------------------
+    def _global_tracker(self):
+        if self._relocalizer is None:
+            from vecloc.globalloc import GlobalTracker  # the core's global localizer (its own module)
+
+            self._relocalizer = GlobalTracker(
+                self.map, segmentation=self.params.segmentation, estimation=self.params.estimation
+            )
+        return self._relocalizer
+
+    def _stop_relocalizing(self) -> None:
+        if self._reloc_running and self._relocalizer is not None:
+            self._relocalizer.reset()
+        self._reloc_running = False
+        self._reloc_odom = None
+        self._reloc_t = None
+        self._reloc_best = None
+        self._reloc_count = 0
+
+    def _global_update(self, scan: Scan, odom):
+        """One scan of evidence for the global localizer, with the odometry since its last one."""
+        delta = None if odom is None or self._reloc_odom is None else relative(self._reloc_odom, odom)
+        result = self._global_tracker().update(scan, delta)
+        self._reloc_running = True
+        self._reloc_odom = odom
+        self._reloc_t = float(scan.t)
+        return result
+
+    def _adopt(self, hyp, t: float, odom) -> np.ndarray:
+        """Take a global hypothesis as the pose; returns its covariance (floored)."""
+        cov = _floor_cov(np.asarray(hyp.cov, np.float64), _model_cov(self.params.estimation))
+        self.reset(hyp.pose, cov)
+        self._last_odom = odom
+        self._last_accept_t = t
+        self._stop_relocalizing()
+        return cov
+
+    def _explained_at(self, points_xy: np.ndarray, pose) -> float:
+        """Share of the scan the map explains at ``pose`` (map vectors within the scan's reach)."""
+        view = self.map.matching_view.merged
+        r = _reach_m(points_xy, 1e9)
+        box = np.array([pose[0] - r, pose[1] - r, pose[0] + r, pose[1] + r])
+        pts = points_xy[:: max(1, points_xy.shape[0] // _HEALTH_POINTS)]
+        e = explained_fraction(pts, pose, view, view.index.query_box(box), self.params.tracking.explain_distance_m)
+        return 0.0 if math.isnan(e) else e
+
+    def _step_global(self, scan: Scan) -> StepResult:
+        """A scan while the pose is unknown: evidence for global localization, status ``global``
+        until one hypothesis wins (that scan is ``ok``, at the winner)."""
+        t0 = time.perf_counter()
+        sp = self.params.segmentation
+        odom = self._odom_at(scan)
+        g = self._global_update(scan, odom)
+        points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
+        vectors = extract_vectors(points, sp)
+        none = Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), 0)
+        best = g.best
+        if g.status.value == "found" and best is not None:
+            self.searching = False
+            cov = self._adopt(best, float(scan.t), odom)
+            self._last_t = float(scan.t)
+            self._prev_vectors = vectors.transformed(best.pose) if len(vectors) else None
+            status, pose, reason = (
+                Status.OK,
+                np.asarray(best.pose, np.float64).copy(),
+                f"global localization: {g.reason}",
+            )
+        else:
+            pose = np.full(3, np.nan) if best is None else np.asarray(best.pose, np.float64).copy()
+            cov = np.full((3, 3), np.nan) if best is None else np.asarray(best.cov, np.float64).copy()
+            status = Status.GLOBAL
+            reason = f"global localization: {g.status.value}, {len(g.hypotheses)} hypotheses; {g.reason}"
+        dt = time.perf_counter() - t0
+        timings = {"extract": 0.0, "match": 0.0, "estimate": dt, "total": dt}
+        return StepResult(
+            scan.t, pose, cov, pose, cov, status, points, vectors, none, np.zeros(4), None, reason, timings
+        )
+
+    def _relocalize(self, scan: Scan, res: StepResult) -> StepResult:
+        """Lost: global localization on the scans (every ``tracking.relocalize_period_s``) while the
+        tracker goes on; a hypothesis that clearly wins becomes the pose."""
+        tp = self.params.tracking
+        if self._reloc_t is not None and res.t - self._reloc_t < tp.relocalize_period_s:
+            return res
+        g = self._global_update(scan, self._odom_now)
+        best = g.best
+        # a lost alarm can be false (a stretch the map lacks, people in front of the scanner): the
+        # winner must explain the scans clearly better than the tracked pose does, on consecutive
+        # searches, and only once the tracker has been lost for tracking.relocalize_after_s
+        ok = g.status.value == "found" and best is not None
+        # the winner must be fixed in every direction by its own matches (not a corridor's parallel walls)
+        ok = ok and not best.singular and best.n_matches > self.params.estimation.min_matches
+        if ok:
+            here = self._explained_at(res.points_xy, res.pose)
+            there = self._explained_at(res.points_xy, best.pose)
+            ok = there >= max(tp.relocalize_gain * here, here + tp.relocalize_margin)
+        prev = self._reloc_best
+        if ok and prev is not None:
+            moved = np.asarray(compose(prev[0], relative(prev[1], res.pose)))
+            d = best.pose - moved
+            agree = math.hypot(d[0], d[1]) <= tp.relocalize_agree_m and abs(wrap_angle(d[2])) <= 0.1
+            self._reloc_count = self._reloc_count + 1 if agree else 1
+        else:
+            self._reloc_count = 1 if ok else 0
+        self._reloc_best = (np.asarray(best.pose, np.float64).copy(), res.pose.copy()) if ok else None
+        lost_for = res.t - (self._last_accept_t if self._last_accept_t is not None else res.t)
+        if not ok or self._reloc_count < tp.relocalize_confirm or lost_for < tp.relocalize_after_s:
+            return res
+        cov = self._adopt(best, res.t, self._odom_now)
+        pose = np.asarray(best.pose, np.float64).copy()
+        self._typical_explained = best.explained_fraction if best.explained_fraction > 0 else math.nan
+        status = Status.SINGULAR if best.singular else Status.OK
+        return dataclasses.replace(res, pose=pose, cov=cov, status=status, reason=f"relocalized: {g.reason}")
 
 
 def _interp_odom(hist, t: float) -> tuple[float, float, float]:

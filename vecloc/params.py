@@ -292,6 +292,30 @@ class TrackingParams(_Validated):
         "and lost only while the map explains less than this share of the scan (maps made from data have gaps)",
         0.01,
     )
+    relocalize: bool = _p(True, "on/off", 0, 1, "when lost, search the whole map (global localization) for the pose")
+    relocalize_period_s: float = _p(
+        0.25, "s", 0.0, 10.0, "while lost, a global search at most this often (its evidence accumulates)", 0.05
+    )
+    relocalize_gain: float = _p(
+        2.0,
+        "1",
+        1.0,
+        100.0,
+        "a global hypothesis replaces a lost pose only if the map explains this many times more of the scan there",
+        0.1,
+    )
+    relocalize_margin: float = _p(
+        0.2, "1", 0.0, 1.0, "and at least this much more of the scan (a share of its points)", 0.01
+    )
+    relocalize_confirm: int = _p(
+        3, "searches", 1, 100, "consecutive global searches that must agree on the winner before it is taken", 1
+    )
+    relocalize_agree_m: float = _p(
+        0.5, "m", 0.01, 10.0, "how close consecutive winners must be (after the motion between them)", 0.01
+    )
+    relocalize_after_s: float = _p(
+        1.5, "s", 0.0, 60.0, "a winner is taken only once no correction was accepted for this long", 0.1
+    )
     health_window_scans: int = _p(
         30, "scans", 1, 10000, "scans over which the typical explained share is averaged (accepted scans only)", 1
     )
