@@ -70,6 +70,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     mc.add_argument("--out", type=Path, default=None, help="write mapclean.json here (a directory)")
     mc.set_defaults(func=_mapclean)
 
+    glb = bsub.add_parser("global", help="global localization from no prior pose: real logs, simulated worlds, speed")
+    glb.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md)")
+    glb.add_argument("--starts", type=int, default=120, help="start scans per real log (spread over the log)")
+    glb.add_argument("--horizon", type=float, default=3.0, help="log time allowed to find the pose [s]")
+    glb.add_argument("--sim-starts", type=int, default=30, help="start scans per simulated world")
+    glb.add_argument("--sim-period", type=float, default=0.15, help="simulated worlds: one update every this [s]")
+    glb.add_argument("--no-sim", action="store_true", help="real logs and speed only")
+    glb.add_argument("--seed", type=int, default=1)
+    glb.add_argument("--force", action="store_true", help="overwrite results.json and report.md in --out")
+    glb.set_defaults(func=_global)
+
     for name, quick in (("quick", True), ("paper", False)):
         q = bsub.add_parser(name, help=("small" if quick else "full") + " reproduction of the paper's experiments")
         q.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
@@ -79,6 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _localize(args: argparse.Namespace) -> int:
     from vecloc.bench.localize import main
+
+    return main(args)
+
+
+def _global(args: argparse.Namespace) -> int:
+    from vecloc.bench.globalloc import main
 
     return main(args)
 
