@@ -51,6 +51,13 @@ def parse_pose(text: str) -> tuple[float, float, float]:
     return vals  # type: ignore[return-value]
 
 
+def parse_init(text: str) -> tuple[float, float, float] | str:
+    """``global`` or ``X,Y,THETA`` [m, m, rad]."""
+    if text.strip().lower() == "global":
+        return "global"
+    return parse_pose(text)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("localize", help="localize a robot through a log against a vector map")
     p.add_argument("--map", required=True, type=Path, help="vector map (.json, or .dxf)")
@@ -70,7 +77,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scan-topic", default=None, help="ROS bags: the sensor_msgs/LaserScan topic (default: found)")
     p.add_argument("--odom-topic", default=None, help="ROS bags: the nav_msgs/Odometry topic (default: found)")
     p.add_argument(
-        "--init", type=parse_pose, default=None, help="start pose X,Y,THETA; default: the first odometry pose"
+        "--init",
+        type=parse_init,
+        default=None,
+        metavar="X,Y,THETA|global",
+        help="start pose X,Y,THETA (metres, metres, radians; --init -1,2,0 works), or 'global': found by "
+        "global localization (rows have status 'global' until it is); default: the first odometry pose",
     )
     p.add_argument("--params", type=Path, default=None, help="parameter file (.json or .toml)")
     p.add_argument("--out", required=True, type=Path, help="trajectory CSV")
@@ -108,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     if init is None:
         first = next((s.odom_pose for s in scans if s.odom_pose is not None), None)
         if first is None:
-            raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA")
+            raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA or --init global")
         init = first
     _check_outputs(args)
     outputs = [AtomicFile(args.out, overwrite=args.force)]
@@ -140,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
                     r.status.value,
                 ]
             )
-            if args.tum:
+            if args.tum and math.isfinite(x):  # no row while global localization has no pose yet
                 qx, qy, qz, qw = yaw_to_quaternion(th)
                 outputs[1].fh.write(f"{r.t:.6f} {x:.6f} {y:.6f} 0.0 {qx:.6f} {qy:.6f} {qz:.6f} {qw:.6f}\n")
             counts[r.status.value] += 1
