@@ -38,7 +38,7 @@ __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "pr
 
 
 #: scan points tested for the health score (a subsample: the share is what matters)
-_HEALTH_POINTS = 90
+_HEALTH_POINTS = 48
 #: heading hypotheses on each side of the prediction, at most
 _MAX_HEADING_STEPS = 4
 _ZERO_OFFSET = np.zeros(1)
@@ -172,24 +172,28 @@ def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
 @nb.njit(cache=True)
 def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
     """The heading offset in [-spread, spread] [rad] on which the most scan-vector length agrees
-    with candidate map directions (a kernel vote of every scan / map direction pair)."""
-    n_bins = 2 * math.ceil(spread / (kernel / 4.0)) + 1
+    with candidate map directions (a kernel vote of every scan / map direction pair; vectors
+    shorter than one kernel width of direction noise do not vote)."""
+    n_bins = 2 * math.ceil(spread / (kernel / 2.0)) + 1
     res = 2.0 * spread / (n_bins - 1)
     votes = np.zeros(n_bins)
     for i in range(s_dir.shape[0]):
+        if s_len[i] < 0.3:
+            continue
         a = math.atan2(s_dir[i, 1], s_dir[i, 0]) + pose_theta
         for p in range(cand.shape[0]):
             j = cand[p]
             d = math.atan2(m_dir[j, 1], m_dir[j, 0]) - a
             d = math.atan2(math.sin(d), math.cos(d))
-            if abs(d) > spread + 3.0 * kernel:
+            if abs(d) > spread + 2.0 * kernel:
                 continue
             wgt = s_len[i] * min(m_len[j], s_len[i])
-            lo = max(0, int((d - 3.0 * kernel + spread) / res))
-            hi = min(n_bins - 1, int((d + 3.0 * kernel + spread) / res) + 1)
+            lo = max(0, int((d - 2.0 * kernel + spread) / res))
+            hi = min(n_bins - 1, int((d + 2.0 * kernel + spread) / res) + 1)
             for b in range(lo, hi + 1):
-                u = (-spread + b * res - d) / kernel
-                votes[b] += wgt * math.exp(-0.5 * u * u)
+                u = (-spread + b * res - d) / (2.0 * kernel)
+                if u * u < 1.0:
+                    votes[b] += wgt * (1.0 - u * u) ** 2  # biweight kernel, zero beyond 2 kernels
     best = 0
     for b in range(n_bins):
         if votes[b] > votes[best]:
@@ -200,8 +204,9 @@ def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
 def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams, pose_pred, mm, cand):
     """Heading hypotheses [rad] about the prediction, and the heading variance left within each.
 
-    While gate_sigma std-devs of heading move the scan's far end points (90th percentile of range)
-    by less than the distance gate, one hypothesis with a gate widened by the heading term suffices.
+    While gate_sigma std-devs of heading move the scan's far end points (90th percentile of range,
+    at most ``matching.heading_search_range_m``) by less than the distance gate, one hypothesis with
+    a gate widened by the heading term suffices.
     Beyond that, one wide gate would pair clutter with walls: the heading the scan's and the map's
     vector directions agree on best (a vote within the uncertainty) becomes a second hypothesis,
     and both are matched with a gate as tight as one distance gate of end-point motion.
@@ -209,8 +214,11 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
     k = mp.gate_sigma
     if k <= 0 or var_theta <= 0 or len(vectors) == 0:
         return _ZERO_OFFSET, var_theta
-    r = np.sqrt(np.concatenate([(vectors.start_xy**2).sum(1), (vectors.end_xy**2).sum(1)]))
-    r_far = max(float(np.percentile(r, 90)), 1e-3)
+    r2 = np.concatenate([(vectors.start_xy**2).sum(1), (vectors.end_xy**2).sum(1)])
+    r_far = min(
+        math.sqrt(max(float(np.partition(r2, int(0.9 * (r2.size - 1)))[int(0.9 * (r2.size - 1))]), 1e-6)),
+        mp.heading_search_range_m,
+    )
     spread = min(k * math.sqrt(var_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
     step = mp.max_distance_m / r_far
     if spread <= step:
@@ -321,7 +329,7 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     _, matches, est = best
     t2 = time.perf_counter()
 
-    def result(status: Status, pose, cov, est, reason="") -> StepResult:
+    def result(status: Status, pose, cov, est, reason="", health=None) -> StepResult:
         # report matches against the caller's map: the original piece nearest each scan vector
         shown = matches
         if mm is not vm and len(matches):
@@ -334,7 +342,8 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
                 matches.distance2_m2,
                 matches.n_candidates,
             )
-        health = explained_fraction(points[::stride], pose, mm, cand, params.tracking.explain_distance_m)
+        if health is None:
+            health = explained_fraction(points[::stride], pose, mm, cand, params.tracking.explain_distance_m)
         t3 = time.perf_counter()
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
@@ -364,7 +373,7 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     if tol < 1.0 and e_new < explained_fraction(pts, pose_pred, mm, cand, params.tracking.explain_distance_m) - tol:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "the map explains the scan worse there")
     cov = _floor_cov(cov, model)
-    return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est)
+    return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est, health=e_new)
 
 
 @dataclass(frozen=True, eq=False)

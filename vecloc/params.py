@@ -145,6 +145,15 @@ class MatchingParams(_Validated):
     max_distance_cap_m: float = _p(
         1.0, "m", 0.001, 20.0, "largest distance gate however uncertain the predicted pose is", 0.01
     )
+    heading_search_range_m: float = _p(
+        8.0,
+        "m",
+        0.5,
+        100.0,
+        "the heading uncertainty is judged at the scan's far vectors, up to this range: beyond one distance gate "
+        "there, the heading is searched (hypotheses) instead of one wide gate",
+        0.5,
+    )
     max_angle_cap_rad: float = _p(
         0.7, "rad", 0.0, 1.5, "largest direction gate however uncertain the predicted heading is", 0.01
     )
