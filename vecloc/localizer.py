@@ -321,7 +321,7 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
             score = 1.0 if len(offsets) == 1 else explained_fraction(points[::stride], est_h.pose, mm, cand, dist_m)
             if dth != 0.0:
                 score -= params.tracking.explain_tolerance
-                if len(m_h) <= ep.min_matches and est_h.singular:
+                if est_h.singular:
                     score = -1.0
         if best is None or score > best[0]:
             best = (score, m_h, est_h)
