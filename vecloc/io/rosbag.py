@@ -53,6 +53,12 @@ def _stamp(header: Any, fallback_ns: int) -> float:
     return t if t > 0 else 1e-9 * fallback_ns
 
 
+def _one_line(err: BaseException, limit: int = 240) -> str:
+    """An exception's message on one line (rosbags' YAML errors span several), shortened to ``limit``."""
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
     c, s = math.cos(a[2]), math.sin(a[2])
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
@@ -88,7 +94,7 @@ class RosbagReader:
             reader = AnyReader([self.path], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except Exception as err:  # rosbags raises several unrelated types for unreadable bags
-            raise LogError(f"cannot read bag {self.path}: {err}") from err
+            raise LogError(f"cannot read bag {self.path}: {_one_line(err)}") from err
         self._reader = reader
         try:
             self._choose_topics()
@@ -111,6 +117,13 @@ class RosbagReader:
         if self._reader is None:
             raise LogError("RosbagReader.topics used outside its 'with' block")
         return {c.topic: c.msgtype for c in self._reader.connections}
+
+    @property
+    def expected_scans(self) -> int | None:
+        """The number of scan messages the bag's index holds (before any is read)."""
+        if self._reader is None:
+            return None
+        return sum(int(c.msgcount) for c in self._scan_conns)
 
     def _pick(self, wanted: str | None, msgtype: str, what: str, preferred: tuple[str, ...]) -> list[Any]:
         conns = self._reader.connections
@@ -144,6 +157,9 @@ class RosbagReader:
     def _read_static_tf(self) -> None:
         conns = [c for c in self._reader.connections if c.topic == "/tf_static" and c.msgtype == TF]
         edges: dict[str, tuple[str, tuple[float, float, float]]] = {}
+        self._edges = edges
+        if not conns:
+            return  # rosbags reads every connection when given none
         it = self._reader.messages(connections=conns)
         while True:
             try:
@@ -228,7 +244,7 @@ class RosbagReader:
             except Exception as err:  # rosbags raises plain errors (OSError from bz2/lz4, ...) on bad bytes
                 after = f" after t={last_t / 1e9:.3f} s" if last_t is not None else ""
                 self.stats.skip(
-                    f"{name}", f"damaged bag data{after} ({type(err).__name__}: {err}); the rest is not read"
+                    f"{name}", f"damaged bag data{after} ({type(err).__name__}: {_one_line(err)}); the rest is not read"
                 )
                 return
             last_t = item[1]
