@@ -1,8 +1,12 @@
 """Opening any supported log by its content, and pairing scans with odometry.
 
 Readers are context managers with a ``records()`` generator of :class:`~vecloc.scan.Scan` and
-:class:`~vecloc.scan.OdomRecord`, and a ``stats`` attribute (:class:`LogStats`). They are chosen
+:class:`~vecloc.scan.OdomRecord`, and a ``stats`` attribute (:class:`LogStats`); a reader that
+knows how many scans it holds before reading them says so in ``expected_scans``. They are chosen
 from a table of (name, sniff, factory); formats add themselves with :func:`register_reader`.
+
+:class:`ScanStream` reads a log one scan at a time (memory does not grow with the log's length);
+:func:`read_scans` holds all of it, for the tools that need random access.
 """
 
 from __future__ import annotations
@@ -10,19 +14,30 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
-
 from vecloc.errors import LogError
 from vecloc.scan import OdomRecord, Scan
 
-__all__ = ["LogReader", "LogStats", "open_log", "read_scans", "register_reader", "scans_with_odometry"]
+__all__ = [
+    "MAX_PENDING_SCANS",
+    "LogReader",
+    "LogStats",
+    "ScanStream",
+    "open_log",
+    "read_scans",
+    "register_reader",
+    "scans_with_odometry",
+]
 
 _MAX_NAMED = 5
+#: scans held back waiting for the next odometry record, at most; beyond, the oldest go on with the
+#: last odometry pose (or none, before the log's first one), so a log without odometry streams too
+MAX_PENDING_SCANS = 1000
 
 
 @dataclass
@@ -134,17 +149,25 @@ def _interp_pose(a: OdomRecord, b: OdomRecord, t: float) -> tuple[float, float, 
     return (a.x + u * (b.x - a.x), a.y + u * (b.y - a.y), a.theta + u * dth)
 
 
-def scans_with_odometry(records: Iterable[Scan | OdomRecord]) -> Iterator[Scan]:
+def scans_with_odometry(
+    records: Iterable[Scan | OdomRecord], *, max_pending: int = MAX_PENDING_SCANS
+) -> Iterator[Scan]:
     """Scans in log order, each with an odometry pose.
 
     A scan that carries its own (CARMEN ``FLASER``) keeps it; otherwise the pose is interpolated
     between the odometry records around the scan's time (held back until the next one arrives),
     or taken from the nearest one at the ends. Scans of a log with no odometry have ``None``.
+    At most ``max_pending`` scans are held back: in a longer stretch without odometry the oldest
+    go on with the last odometry pose, or with ``None`` before the log's first odometry record.
     """
     import dataclasses
 
-    pending: list[Scan] = []
+    pending: deque[Scan] = deque()
     last: OdomRecord | None = None
+
+    def held(s: Scan) -> Scan:
+        return dataclasses.replace(s, odom_pose=(last.x, last.y, last.theta)) if last is not None else s
+
     for rec in records:
         if isinstance(rec, OdomRecord):
             for s in pending:
@@ -158,26 +181,88 @@ def scans_with_odometry(records: Iterable[Scan | OdomRecord]) -> Iterator[Scan]:
             yield rec
         else:
             pending.append(rec)
+            if len(pending) > max_pending:
+                yield held(pending.popleft())
     for s in pending:
-        yield dataclasses.replace(s, odom_pose=(last.x, last.y, last.theta)) if last is not None else s
+        yield held(s)
+
+
+class ScanStream:
+    """The scans of a log with odometry attached (:func:`scans_with_odometry`), read as they are used.
+
+    >>> with ScanStream("run.clf") as scans:            # doctest: +SKIP
+    ...     for scan in scans: ...
+    ...     print(scans.count, scans.stats.summary())
+
+    Iterating raises :class:`LogError` at the end when the log held no usable scans, and warns once
+    when time runs backwards (scans are kept in log order). It can be iterated once.
+    ``expected_scans`` is the reader's count before reading, when it knows one (ROS bags), else None.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], **options: Any) -> None:
+        self.path = Path(path)
+        self._options = options
+        self._reader: LogReader | None = None
+        self._started = False
+        self.count = 0  #: scans yielded so far
+        self.backwards = 0  #: times the scan time went back so far
+
+    def __enter__(self) -> ScanStream:
+        self._reader = open_log(self.path, **self._options).__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._reader is not None:
+            try:
+                self._reader.__exit__(*exc)
+            finally:
+                self._reader = None
+
+    @property
+    def stats(self) -> LogStats:
+        if self._reader is None:
+            raise LogError("ScanStream.stats used outside its 'with' block")
+        return self._reader.stats
+
+    @property
+    def expected_scans(self) -> int | None:
+        return getattr(self._reader, "expected_scans", None)
+
+    def __iter__(self) -> Iterator[Scan]:
+        if self._reader is None:
+            raise LogError("ScanStream iterated outside its 'with' block")
+        if self._started:
+            raise LogError(f"{self.path} is being read already; open it again to read it again")
+        self._started = True
+        return self._scans(self._reader)
+
+    def _scans(self, reader: LogReader) -> Iterator[Scan]:
+        prev_t: float | None = None
+        first_back: tuple[int, float, float] | None = None
+        for scan in scans_with_odometry(reader.records()):
+            if prev_t is not None and scan.t < prev_t:
+                self.backwards += 1
+                if first_back is None:
+                    first_back = (self.count, scan.t, prev_t)
+            prev_t = scan.t
+            self.count += 1
+            yield scan
+        if not self.count:
+            raise LogError(f"{self.path} holds no usable scans ({reader.stats.summary()})")
+        if first_back is not None:
+            logging.getLogger(__name__).warning(
+                "%s: time runs backwards %d time(s) (first at scan %d: %.6f after %.6f); scans are kept in log order",
+                self.path,
+                self.backwards,
+                *first_back,
+            )
 
 
 def read_scans(path: str | os.PathLike[str], **options: Any) -> tuple[list[Scan], LogStats]:
-    """All scans of a log, with odometry attached; raises :class:`LogError` if there are none."""
-    with open_log(path, **options) as reader:
-        scans = list(scans_with_odometry(reader.records()))
-    if not scans:
-        raise LogError(f"{path} holds no usable scans ({reader.stats.summary()})")
-    t = np.array([s.t for s in scans])
-    back = int((np.diff(t) < 0).sum()) if t.size > 1 else 0
-    if back:
-        first = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
-        logging.getLogger(__name__).warning(
-            "%s: time runs backwards %d time(s) (first at scan %d: %.6f after %.6f); scans are kept in log order",
-            path,
-            back,
-            first,
-            t[first],
-            t[first - 1],
-        )
-    return scans, reader.stats
+    """All scans of a log, with odometry attached; raises :class:`LogError` if there are none.
+
+    This holds the whole log in memory; :class:`ScanStream` reads one scan at a time.
+    """
+    with ScanStream(path, **options) as stream:
+        scans = list(stream)
+        return scans, stream.stats

@@ -10,7 +10,8 @@ which is what ground-truth ``.relations`` files refer to.
 A line is malformed (counted, skipped) when its reading count does not match the fields that
 follow (``FLASER 200`` with 361 readings would otherwise read its pose from range values), or when
 it holds values no robot logs: a negative range, a range, a pose coordinate or a time beyond
-:data:`MAX_RANGE_M`, :data:`MAX_POSE_M`, :data:`MAX_HEADING_RAD`, :data:`MAX_TIME_S`.
+:data:`MAX_RANGE_M`, :data:`MAX_POSE_M`, :data:`MAX_HEADING_RAD`, :data:`MAX_TIME_S`, or when it
+is longer than :data:`MAX_LINE_CHARS` (read past in pieces: a log of one huge line costs no memory).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ MAX_RANGE_M = 1e5
 MAX_POSE_M = 1e7
 MAX_HEADING_RAD = 1e6
 MAX_TIME_S = 1e11
+#: a longer line is not a record (the longest, 100,000 readings with remissions, is about 2 MB):
+#: it is skipped as it is read, never held whole [characters]
+MAX_LINE_CHARS = 1 << 22
 
 
 def _open_text(path: Path) -> TextIO:
@@ -52,6 +56,22 @@ def _open_text(path: Path) -> TextIO:
     if magic == b"\x1f\x8b":
         return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8", errors="replace")
     return open(path, encoding="utf-8", errors="replace")
+
+
+def _bounded_lines(fh: TextIO) -> Iterator[str | None]:
+    """The lines of ``fh``; None for a line longer than :data:`MAX_LINE_CHARS` (read past in pieces)."""
+    while True:
+        line = fh.readline(MAX_LINE_CHARS)
+        if not line:
+            return
+        if len(line) < MAX_LINE_CHARS or line.endswith("\n"):
+            yield line
+            continue
+        while True:
+            more = fh.readline(MAX_LINE_CHARS)
+            if not more or more.endswith("\n"):
+                break
+        yield None
 
 
 class CarmenReader:
@@ -84,7 +104,10 @@ class CarmenReader:
             raise LogError("CarmenReader.records() called outside its 'with' block")
         name = self.path.name
         try:
-            for lineno, line in enumerate(self._fh, 1):
+            for lineno, line in enumerate(_bounded_lines(self._fh), 1):
+                if line is None:
+                    self.stats.skip(f"{name}:{lineno}", f"line longer than {MAX_LINE_CHARS:,} characters")
+                    continue
                 rec = self._parse(line, f"{name}:{lineno}")
                 if rec is not None:
                     yield rec
