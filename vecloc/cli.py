@@ -52,8 +52,39 @@ class _Parser(argparse.ArgumentParser):
         self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+_terminated = False  # a SIGTERM arrived during the command in progress
+
+
+def _quiet_unraisable(unraisable) -> None:
+    pass
+
+
 def _terminate(signum, frame) -> None:
+    global _terminated
+    _terminated = True
+    # objects the interrupt left half-built (numba / llvmlite compiling) complain when collected:
+    # the process is ending, their complaints are noise
+    sys.unraisablehook = _quiet_unraisable
     raise KeyboardInterrupt
+
+
+def termination_requested() -> bool:
+    """Whether SIGTERM arrived during the running command; long loops check it once a step, so a
+    signal that compiled code swallowed (or wrapped) still ends the command."""
+    return _terminated
+
+
+def _interrupted(err: BaseException) -> bool:
+    """A KeyboardInterrupt, or an error raised because of one (code that called back into Python from
+    C, as numba's dispatcher does, turns it into a ``SystemError`` whose cause is the interrupt)."""
+    seen: set[int] = set()
+    e: BaseException | None = err
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,24 +100,39 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"
     )
     # SIGTERM ends a command like Ctrl-C: outputs in progress are removed, finished ones stay
+    global _terminated
+    _terminated = False
+    previous = None
     with contextlib.suppress(ValueError):  # not in the main thread (tests): leave it alone
-        signal.signal(signal.SIGTERM, _terminate)
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _run(args)
+    finally:
+        if previous is not None:
+            with contextlib.suppress(ValueError, KeyboardInterrupt):
+                signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
-    except VeclocError as err:
-        print(f"vecloc: error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("vecloc: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        # the reader of our output went away (| head): not an error of ours
-        with contextlib.suppress(OSError):
-            sys.stdout = open(os.devnull, "w")
-        return 0
-    except IsADirectoryError as err:
-        print(f"vecloc: error: {err.filename} is a folder; give a file name", file=sys.stderr)
-        return 1
+    except BaseException as err:
+        # first: whatever an interrupt caused (a SystemError from compiled code, a wrapped error) is one
+        if _terminated or _interrupted(err):
+            print("vecloc: interrupted", file=sys.stderr)
+            return 130
+        if isinstance(err, VeclocError):
+            print(f"vecloc: error: {err}", file=sys.stderr)
+            return 1
+        if isinstance(err, BrokenPipeError):
+            # the reader of our output went away (| head): not an error of ours
+            with contextlib.suppress(OSError):
+                sys.stdout = open(os.devnull, "w")
+            return 0
+        if isinstance(err, IsADirectoryError):
+            print(f"vecloc: error: {err.filename} is a folder; give a file name", file=sys.stderr)
+            return 1
+        raise
 
 
 if __name__ == "__main__":
