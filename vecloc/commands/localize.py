@@ -4,24 +4,36 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import logging
 import math
 import sys
+from array import array
 from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from vecloc.atomic import AtomicFile
+from vecloc.cli import termination_requested
 from vecloc.errors import LogError, OutputError
 from vecloc.geometry import yaw_to_quaternion
-from vecloc.localizer import Localizer
-from vecloc.logs import read_scans
+from vecloc.localizer import Localizer, StepResult
+from vecloc.logs import ScanStream
 from vecloc.params import LocalizerParams, load_params
 from vecloc.progress import progress
-from vecloc.vmap import load_map
+from vecloc.vmap import VectorMap, load_map
 
 log = logging.getLogger("vecloc")
+
+#: a run in which fewer scans than this share got a correction (status ok / singular) ends with a
+#: diagnosis of the likely cause (and fails with --strict)
+MIN_CORRECTED_SHARE = 0.5
+#: the map's extent over the scans' reach beyond which (or below whose inverse) its units look wrong
+UNITS_RATIO = 100.0
+CORRECTED = ("ok", "singular")
 
 CSV_HEADER = [
     "t",
@@ -88,6 +100,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="trajectory CSV")
     p.add_argument("--tum", type=Path, default=None, help="also write the trajectory in TUM format")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"exit 1 when fewer than {MIN_CORRECTED_SHARE * 100:.0f}%% of the scans were corrected by the map "
+        "(status ok or singular); the outputs are written all the same",
+    )
     p.set_defaults(func=run)
 
 
@@ -104,6 +122,126 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise OutputError(f"--out and --tum are the same file ({outs[0]})")
 
 
+@dataclass
+class RunSummary:
+    """What a run did, gathered scan by scan in a few bytes per scan (the log is not held)."""
+
+    counts: Counter[str] = field(default_factory=Counter)
+    times_s: array = field(default_factory=lambda: array("f"))  # per scan [s]
+    reach_m: array = field(default_factory=lambda: array("f"))  # farthest valid return of each scan [m]
+    no_vectors: int = 0  # scans that gave no scan vector
+    first_corrected: int | None = None  # index of the first scan with status ok / singular
+
+    @property
+    def n_scans(self) -> int:
+        return sum(self.counts.values())
+
+    def add(self, r: StepResult) -> None:
+        status = r.status.value
+        if self.first_corrected is None and status in CORRECTED:
+            self.first_corrected = self.n_scans
+        self.counts[status] += 1
+        self.times_s.append(r.timings_s.get("total", math.nan))
+        pts = r.points_xy
+        self.reach_m.append(float(np.sqrt((pts * pts).sum(axis=1).max())) if len(pts) else math.nan)
+        self.no_vectors += r.n_scan_vectors == 0
+
+
+def _layers_left_out(vm: VectorMap) -> list[str]:
+    """DXF layers that hold entities but were not chosen for the map."""
+    layers = (vm.meta.get("dxf") or {}).get("layers") or {}
+    return [
+        name
+        for name, info in sorted(layers.items())
+        if isinstance(info, Mapping) and not info.get("chosen", True) and sum((info.get("entities") or {}).values())
+    ]
+
+
+def diagnose_run(
+    counts: Mapping[str, int],
+    *,
+    first_corrected: int | None,
+    map_extent_m: float,
+    scan_reach_m: float,
+    no_vectors_share: float = 0.0,
+    start: str = "odometry",
+    start_pose: Sequence[float] | None = None,
+    map_vectors: int = 0,
+    layers_left_out: Iterable[str] = (),
+    dxf: bool = False,
+) -> str | None:
+    """One line naming the likely cause of a run in which most scans got no correction, or None.
+
+    ``counts``: scans per status; ``first_corrected``: index of the first scan with status ok or
+    singular (None: none); ``map_extent_m``: the larger side of the map's bounding box;
+    ``scan_reach_m``: the typical farthest return of a scan (median over scans); ``start``: where
+    the start pose came from (``option``, ``odometry`` or ``global``). Causes are named in the
+    order of their evidence: units (map extent vs scan reach), scans without vectors, the layers
+    (when the map holds fewer vectors than the layers left out hold entities), the start pose.
+    """
+    n = sum(counts.values())
+    corrected = sum(counts.get(k, 0) for k in CORRECTED)
+    if n == 0 or corrected >= MIN_CORRECTED_SHARE * n:
+        return None
+    causes: list[str] = []
+    units_hint = "give the drawing units with --units" if dxf else "check the JSON map's 'units'"
+    ratio = map_extent_m / scan_reach_m if scan_reach_m > 0 and math.isfinite(scan_reach_m) else math.nan
+    if ratio > UNITS_RATIO or ratio < 1.0 / UNITS_RATIO:
+        big = ratio > 1.0
+        causes.append(
+            f"the map's units: it is {map_extent_m:.4g} m across but the scans reach {scan_reach_m:.3g} m "
+            f"(the map looks about {ratio if big else 1.0 / ratio:.0f} times too {'large' if big else 'small'}; "
+            f"{units_hint})"
+        )
+    if no_vectors_share > 0.5:
+        causes.append(
+            f"the scans: {no_vectors_share:.0%} of them gave no line segment (see the segmentation parameters)"
+        )
+    left_out = list(layers_left_out)
+    layer_cause = (
+        f"the layers: {', '.join(left_out[:4])}{' ...' if len(left_out) > 4 else ''} left out of the map "
+        f"({map_vectors} vectors); add them with --layers if they hold walls"
+        if left_out
+        else ""
+    )
+    late = first_corrected is None or first_corrected > max(20, n // 10)
+    if late:
+        if start == "global":
+            start_cause = (
+                "the map: global localization found no pose (is this the map of this log?)"
+                if first_corrected is None
+                else f"the start: global localization found the pose only at scan {first_corrected + 1}"
+            )
+        else:
+            pose = [f"{v:.3g}" for v in start_pose] if start_pose is not None else []
+            if start == "option":
+                start_cause = (
+                    f"the start pose: --init {','.join(pose)} puts the robot where the map does not fit its scans "
+                    "(X,Y in metres, THETA in radians; or --init global)"
+                )
+            else:
+                start_cause = (
+                    f"the start pose: the first odometry pose ({', '.join(pose)}) is not a pose in the map "
+                    "(give --init X,Y,THETA or --init global)"
+                )
+        if left_out and map_vectors < 10:
+            causes += [layer_cause, start_cause]
+        else:
+            causes += [start_cause] + ([layer_cause] if left_out else [])
+    else:
+        causes.append(
+            f"the tracking: the map fitted the scans from scan {first_corrected + 1}, most later ones not "
+            "(the robot left the map, or the scene differs from it)"
+        )
+        if left_out:
+            causes.append(layer_cause)
+    shares = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()) if k not in CORRECTED)
+    return (
+        f"only {corrected} of {n} scans ({corrected / n:.0%}) were corrected by the map ({shares}); "
+        f"likely cause: {'; or '.join(causes[:3])}"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else LocalizerParams()
     options: dict = {}
@@ -115,14 +253,52 @@ def run(args: argparse.Namespace) -> int:
         options["exclude_layers"] = [name for item in args.exclude_layers for name in item.split(",") if name]
     vm = load_map(args.map, **options)
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
-    scans, _ = read_scans(args.log, **log_options)
-    init = args.init
-    if init is None:
-        first = next((s.odom_pose for s in scans if s.odom_pose is not None), None)
-        if first is None:
-            raise LogError(f"{args.log} has no odometry; give the start pose with --init X,Y,THETA or --init global")
-        init = first
-    _check_outputs(args)
+    with ScanStream(args.log, **log_options) as stream:
+        scans = iter(stream)
+        first = next(scans)  # a log without usable scans raises here
+        init = args.init
+        if init is None:
+            if first.odom_pose is None:
+                raise LogError(
+                    f"{args.log} has no odometry; give the start pose with --init X,Y,THETA or --init global"
+                )
+            init = first.odom_pose
+        _check_outputs(args)
+        summary = _localize(
+            vm, params, init, progress(itertools.chain([first], scans), stream.expected_scans, label="localize"), args
+        )
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(summary.counts.items()))
+    print(
+        f"vecloc: {summary.n_scans} scans ({counts}); median {np.median(summary.times_s) * 1e3:.3f} ms per scan; "
+        f"wrote {args.out}",
+        file=sys.stderr,
+    )
+    xmin, ymin, xmax, ymax = vm.bbox_m
+    reach = np.asarray(summary.reach_m, np.float64)
+    reach = reach[np.isfinite(reach)]
+    diagnosis = diagnose_run(
+        summary.counts,
+        first_corrected=summary.first_corrected,
+        map_extent_m=max(xmax - xmin, ymax - ymin),
+        scan_reach_m=float(np.median(reach)) if reach.size else math.nan,
+        no_vectors_share=summary.no_vectors / max(summary.n_scans, 1),
+        start="global" if init == "global" else ("option" if args.init is not None else "odometry"),
+        start_pose=None if isinstance(init, str) else init,
+        map_vectors=len(vm),
+        layers_left_out=_layers_left_out(vm),
+        dxf="dxf" in vm.meta,
+    )
+    if diagnosis is None:
+        return 0
+    if args.strict:
+        print(f"vecloc: error: {diagnosis} (--strict)", file=sys.stderr)
+        return 1
+    print(f"vecloc: warning: {diagnosis}", file=sys.stderr)
+    return 0
+
+
+def _localize(vm: VectorMap, params: LocalizerParams, init, scans: Iterable, args: argparse.Namespace) -> RunSummary:
+    """Localize through ``scans``, writing the CSV (and TUM) rows as they come; all outputs or none."""
     outputs = [AtomicFile(args.out, overwrite=args.force)]
     if args.tum:
         try:
@@ -130,13 +306,14 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             outputs[0].abort()
             raise
-    counts: Counter[str] = Counter()
-    times = []
+    summary = RunSummary()
     try:
         writer = csv.writer(outputs[0].fh)
         writer.writerow(CSV_HEADER)
         loc = Localizer(vm, params, init_pose=init)
-        for scan in progress(scans, label="localize"):
+        for scan in scans:
+            if termination_requested():  # a SIGTERM that compiled code swallowed
+                raise KeyboardInterrupt
             r = loc.step(scan)
             c = r.cov
             x, y, th = (float(v) for v in r.pose)
@@ -155,17 +332,11 @@ def run(args: argparse.Namespace) -> int:
             if args.tum and math.isfinite(x):  # no row while global localization has no pose yet
                 qx, qy, qz, qw = yaw_to_quaternion(th)
                 outputs[1].fh.write(f"{r.t:.6f} {x:.6f} {y:.6f} 0.0 {qx:.6f} {qy:.6f} {qz:.6f} {qw:.6f}\n")
-            counts[r.status.value] += 1
-            times.append(r.timings_s["total"])
+            summary.add(r)
         for o in outputs:
             o.commit()
     except BaseException:
         for o in outputs:
             o.abort()
         raise
-    summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-    print(
-        f"vecloc: {len(scans)} scans ({summary}); median {np.median(times) * 1e3:.3f} ms per scan; wrote {args.out}",
-        file=sys.stderr,
-    )
-    return 0
+    return summary
