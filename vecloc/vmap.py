@@ -305,6 +305,9 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
     p = Path(path)
     if not p.is_file():
         raise MapError(f"map file {p} does not exist" if not p.exists() else f"map path {p} is not a file")
+    if p.suffix.lower() not in (".dxf", ".json"):
+        # the same words as ``map convert`` / ``map info``: a log given as a map is named as such
+        raise MapError(f"map file {p}: unknown map format {p.suffix or '(none)'!r}; use .dxf or .json")
     if p.suffix.lower() == ".dxf":
         from vecloc.dxf import read_dxf
 
