@@ -105,13 +105,16 @@ class GlobalParams(_Validated):
     )
     cluster_angle_rad: float = _p(0.09, "rad", 0.001, 1.0, "heading difference under which hypotheses merge", 0.005)
     min_explained: float = _p(
-        0.4, "1", 0.0, 1.0, "share of scan points a hypothesis must explain to be reported at all", 0.01
+        0.6, "1", 0.0, 1.0, "share of the scans' points a hypothesis must explain (mean over its scans) to count", 0.01
+    )
+    reference_explained: float = _p(
+        0.4, "1", 0.0, 1.0, "the reference the best must beat: a pose explaining this share of every scan", 0.01
     )
     max_through_fraction: float = _p(
         0.25, "1", 0.0, 1.0, "share of scan points beyond a map wall above which a hypothesis is not reported", 0.01
     )
     found_log_ratio: float = _p(
-        7.0,
+        25.0,
         "nats",
         0.0,
         1000.0,
@@ -123,6 +126,9 @@ class GlobalParams(_Validated):
     min_scans: int = _p(1, "scans", 1, 1000, "fewest scans a hypothesis must have been scored on to be found", 1)
     new_log_prior: float = _p(
         3.0, "nats", 0.0, 100.0, "a hypothesis first seen after the start enters this far below the best", 0.1
+    )
+    max_new_per_scan: int = _p(
+        5, "hypotheses", 0, 1000, "new hypotheses a scan may add (the best not already followed)", 1
     )
     prune_log_ratio: float = _p(25.0, "nats", 1.0, 1000.0, "hypotheses this far below the best are dropped", 0.5)
     novelty_distance_m: float = _p(

@@ -768,8 +768,8 @@ def score_points(sd: ScanData, md: MapData, pose, *, stride: int = 1, through: b
 
 
 def null_log_likelihood(sd: ScanData, gp: GlobalParams) -> float:
-    """The reference: a pose that explains exactly ``min_explained`` of the points, perfectly."""
-    return float(gp.point_weight * sd.points_xy.shape[0] * (1.0 - gp.min_explained) * math.log(gp.outlier_level))
+    """The reference: a pose that explains exactly ``reference_explained`` of the points, perfectly."""
+    return float(gp.point_weight * sd.points_xy.shape[0] * (1.0 - gp.reference_explained) * math.log(gp.outlier_level))
 
 
 #: offsets tried along a corridor [m] (coarse, then fine about the best)
@@ -817,12 +817,14 @@ class SearchStats:
     timings_s: dict[str, float]
 
 
-def candidate_at(sd: ScanData, md: MapData, pose0, first_gate_m: float, votes: float = 0.0) -> Candidate | None:
-    """Refine from ``pose0`` (sliding along a corridor when singular) and score: one candidate."""
+def candidate_at(
+    sd: ScanData, md: MapData, pose0, first_gate_m: float, votes: float = 0.0, *, slide: bool = True
+) -> Candidate | None:
+    """Refine from ``pose0`` (sliding along a corridor when singular and ``slide``) and score."""
     r = refine(sd, md, pose0, first_gate_m)
     if r is None:
         return None
-    pose = r.pose if r.along_xy is None else slide_along(sd, md, r)
+    pose = slide_along(sd, md, r) if slide and r.along_xy is not None else r.pose
     sc = score_points(sd, md, pose)
     return Candidate(
         pose, r.cov, sc.log_likelihood, sc.explained_fraction, sc.through_fraction, r.n_matches, r.singular, votes
@@ -1042,10 +1044,13 @@ def global_localize(
     cands, stats = search(sd, md)
     null_ll = null_log_likelihood(sd, gp)
     k = gp.max_hypotheses if top_k is None else max(int(top_k), 1)
-    ok = [plausible(c.explained_fraction, c.through_fraction, gp) for c in cands]
-    status, ratio, post = decide(
-        [c.log_likelihood for c in cands], ok, [1] * len(cands), null_ll, gp, singular=bool(cands and cands[0].singular)
-    )
+
+    def judge(cands):
+        ok = [plausible(c.explained_fraction, c.through_fraction, gp) for c in cands]
+        singular = bool(cands and cands[0].singular)
+        return ok, decide([c.log_likelihood for c in cands], ok, [1] * len(cands), null_ll, gp, singular=singular)
+
+    ok, (status, ratio, post) = judge(cands)
     hyps = tuple(
         Hypothesis(
             c.pose,

@@ -93,7 +93,7 @@ class GlobalTracker:
         *,
         segmentation: SegmentationParams | None = None,
         estimation: EstimationParams | None = None,
-        history_scans: int = 60,
+        history_scans: int = 30,
     ) -> None:
         self._md = MapData.build(vector_map, params, index, estimation)
         self.params = self._md.params
@@ -147,14 +147,18 @@ class GlobalTracker:
         self._null += w * null_log_likelihood(sd, gp)
         # 2. a fresh search on this scan; poses no hypothesis covers enter, scored on the past scans too
         cands, stats = search(sd, md)
-        for c in cands:
-            if any(same_pose(c.pose, t.pose, gp) for t in carried):
-                continue
+        new = [c for c in cands if not any(same_pose(c.pose, t.pose, gp) for t in carried)]
+        for c in new[: gp.max_new_per_scan]:
             carried.append(self._newcomer(c, first_gate, w))
         # 3. merge hypotheses that converged, drop the hopeless ones
         self._tracks = self._prune(carried)
         self.n_updates += 1
         # 4. decide
+        status, ratio = self._decide()
+        return self._result(status, ratio, stats)
+
+    def _decide(self) -> tuple[GlobalStatus, float]:
+        gp = self.params
         tracks = self._tracks
         status, ratio, _ = decide(
             [t.log_likelihood for t in tracks],
@@ -164,7 +168,7 @@ class GlobalTracker:
             gp,
             singular=bool(tracks and tracks[0].singular),
         )
-        return self._result(status, ratio, stats)
+        return status, ratio
 
     # -- steps ---------------------------------------------------------------------------------------
     def _novelty(self, delta) -> float:
@@ -178,7 +182,8 @@ class GlobalTracker:
     def _carry(self, tr: _Track, sd: ScanData, delta, first_gate: float) -> Candidate:
         """The hypothesis moved by ``delta`` (if any), refined and scored on ``sd``."""
         pred = np.array(compose(tr.pose, delta)) if delta is not None else tr.pose
-        c = candidate_at(sd, self._md, pred, first_gate)
+        # along parallel walls the odometry carries the position (no sliding to a look-alike place)
+        c = candidate_at(sd, self._md, pred, first_gate, slide=False)
         if c is None:
             # nothing matched: keep the prediction, score it as it is
             sc = score_points(sd, self._md, pred)
@@ -232,7 +237,7 @@ class GlobalTracker:
                 break
             # the pose at scan k-1: undo the motion from k-1 to k
             pose = np.array(compose(pose, relative(d, (0.0, 0.0, 0.0))))
-            back = candidate_at(past[k - 1].sd, self._md, pose, first_gate)
+            back = candidate_at(past[k - 1].sd, self._md, pose, first_gate, slide=False)
             if back is None:
                 sc = score_points(past[k - 1].sd, self._md, pose)
                 back = Candidate(
