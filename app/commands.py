@@ -28,11 +28,14 @@ class ServeError(VeclocError):
     """Bad ``vecloc serve`` / ``vecloc export`` arguments."""
 
 
-def _pose(text: str) -> tuple[float, float, float]:
+def _pose(text: str) -> tuple[float, float, float] | str:
+    """``x,y,theta`` [m, m, rad], or ``global``: no start pose, global localization finds it."""
+    if text.strip().lower() == "global":
+        return "global"
     try:
         x, y, th = (float(v) for v in text.replace(",", " ").split())
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected 'x,y,theta' [m, m, rad], got {text!r}") from err
+        raise argparse.ArgumentTypeError(f"expected 'x,y,theta' [m, m, rad] or 'global', got {text!r}") from err
     return (x, y, th)
 
 
@@ -51,7 +54,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
     p.add_argument("--map", dest="map_path", help="map file (DXF or JSON)")
     p.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
-    p.add_argument("--init", dest="init_pose", type=_pose, help="initial pose 'x,y,theta' (live and log sources)")
+    p.add_argument(
+        "--init",
+        dest="init_pose",
+        type=_pose,
+        help="initial pose 'x,y,theta' [m, m, rad] (live and log sources), or 'global': start with global "
+        "localization (any source, trials too)",
+    )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--log", dest="log_path", help="replay this log (CARMEN, ROS bag, LMS200 capture, recording)")
     src.add_argument("--trial", default="corridor", choices=("corridor", "clean", "cluttered"), help="simulated trial")
@@ -98,7 +107,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--init-pose",
         dest="init_pose",
         type=_pose,
-        help="initial pose 'x,y,theta' (default: first odometry pose)",
+        help="initial pose 'x,y,theta' [m, m, rad] (default: first odometry pose), or 'global': global localization",
     )
     e.add_argument(
         "--every", type=int, default=None, help="record every n-th scan (default: 1, or enough for at most 3000 frames)"

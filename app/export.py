@@ -22,6 +22,7 @@ name files by their names only, never by a local path, so a page can be publishe
 from __future__ import annotations
 
 import base64
+import dataclasses
 import datetime as _dt
 import html
 import json
@@ -36,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from app import sources
-from app.state import Frame
+from app.state import Frame, pose_known
 from vecloc.atomic import AtomicFile
 from vecloc.errors import OutputError, VeclocError
 from vecloc.localizer import Localizer
@@ -108,7 +109,13 @@ def _label(frame: Frame, name: str, t0: float) -> str:
         f"{name}  scan {frame.index + 1}/{frame.n_scans}  t {r.t - t0:.1f} s\n"
         f"{r.n_scan_vectors} vectors, {r.n_matches} matches, {r.status}"
     )
-    if frame.truth_xyt is not None:
+    if not pose_known(r.pose):
+        text += "\nno pose yet (global localization)"
+    elif r.status.value == "global":
+        text += "\nbest global hypothesis so far"
+    elif r.status.value == "lost":
+        text += "\nlost: searching with global localization"
+    if frame.truth_xyt is not None and pose_known(r.pose):
         e = r.pose[:2] - frame.truth_xyt[:2]
         text += f"\nerror {math.hypot(e[0], e[1]):.3f} m"
     return text
@@ -175,7 +182,7 @@ def export_replay(
         x0, y0, x1, y1 = view.map_bbox
         view.fit_camera()
         serializer = server.get_scene_serializer()
-        loc = Localizer(vm, params, init_pose=replay.start_pose)
+        loc = Localizer(vm, params, init_pose=replay.localizer_init)
         poses = np.empty((n, 2))
         t0 = float(scans[0].t)
         last_t = t0
@@ -195,9 +202,11 @@ def export_replay(
             last_t = float(scan.t)
             with server.atomic():
                 view.draw_frame(frame, vm)
-                view.draw_trajectory("estimated", poses[: k + 1])
+                est = poses[: k + 1]
+                view.draw_trajectory("estimated", est[np.isfinite(est).all(axis=1)])  # none before a pose
                 label.text = _label(frame, replay.name, t0)
-                label.position = (float(res.pose[0]) + 1.0, float(res.pose[1]) + 1.0, 0.1)
+                if pose_known(res.pose[:2]):
+                    label.position = (float(res.pose[0]) + 1.0, float(res.pose[1]) + 1.0, 0.1)
             n_frames += 1
             if progress is not None and k % 100 == 0:
                 progress((k + 1) / n)
@@ -216,6 +225,7 @@ def export_replay(
         "every": every,
         "duration_s": round(float(scans[-1].t) - t0, 3),
         "ground_truth": replay.truth_xyt is not None,
+        "init": "global" if replay.init_global else [round(float(v), 6) for v in replay.start_pose],
         "exported": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
         "params": params.to_dict(),
         "html": out_html.name,
@@ -341,6 +351,8 @@ def export_from_args(args) -> int:
         log.warning("--trial brings its own map; --map %s is not used", args.map_path)
     if args.trial:
         replay = sources.builtin_trial(args.trial, max_scans=args.max_scans)
+        if args.init_pose == "global":
+            replay = dataclasses.replace(replay, init_global=True)
         vm = replay.map
     else:
         if not args.map_path:

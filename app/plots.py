@@ -1,4 +1,6 @@
-"""The dashboard's plots (viser's uPlot): step timings, +-3 sigma per axis, matches, error to truth.
+"""The dashboard's plots (viser's uPlot): step timings, +-3 sigma per axis, matches, error to
+truth, and the status of each scan (one coloured row of points per status, ``lost`` and ``global``
+included).
 
 :func:`plot_series` turns :meth:`app.state.AppState.plot_data` into the arrays each plot shows,
 decimated to at most ``max_points`` (every k-th scan, keeping the peaks of the timings), so a
@@ -8,12 +10,15 @@ plot update stays small however long the run is. :class:`Plots` owns the GUI han
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import numpy as np
 import viser
 from viser import uplot
 
-__all__ = ["Plots", "decimate", "plot_series"]
+from app.state import STATUS_COLORS, STATUS_NAMES
+
+__all__ = ["Plots", "decimate", "plot_series", "status_rows"]
 
 MAX_POINTS = 1500
 
@@ -31,7 +36,16 @@ def _peaks(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
     if len(idx) == len(values) or len(idx) < 2:
         return values[idx]
     bounds = np.append(idx, len(values))
-    return np.array([np.nanmax(values[a : max(b, a + 1)]) for a, b in itertools.pairwise(bounds)])
+    with warnings.catch_warnings():  # a bin of NaN only (no pose yet: global localization) stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.array([np.nanmax(values[a : max(b, a + 1)]) for a, b in itertools.pairwise(bounds)])
+
+
+def status_rows(status: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One series per status (in :data:`app.state.STATUS_NAMES` order): its row number (1, 2, ...)
+    where the scan has that status, NaN elsewhere, so each status is a row of points."""
+    status = np.asarray(status)
+    return tuple(np.where(status == i, float(i + 1), np.nan) for i in range(len(STATUS_NAMES)))
 
 
 def plot_series(data: dict, max_points: int = MAX_POINTS) -> dict[str, tuple[np.ndarray, ...]]:
@@ -51,6 +65,11 @@ def plot_series(data: dict, max_points: int = MAX_POINTS) -> dict[str, tuple[np.
         e = scale(err[idx, i]) if err is not None else np.full(len(idx), np.nan)
         out[f"sigma_{axis}"] = (tt, e, scale(s3[:, i]), -scale(s3[:, i]))
     out["matches"] = (tt, data["n_vectors"][idx], data["n_matches"][idx])
+    status = np.asarray(data["status"])
+    if len(idx) < len(status):  # decimated: the worst status of each bin (lost and global outrank ok)
+        bounds = np.append(idx, len(status))
+        status = np.array([status[a : max(b, a + 1)].max() for a, b in itertools.pairwise(bounds)])
+    out["status"] = (tt, *status_rows(status))
     if err is not None:
         out["error"] = (tt, _peaks(np.hypot(err[:, 0], err[:, 1]), idx), _peaks(np.degrees(np.abs(err[:, 2])), idx))
     return out
@@ -61,6 +80,11 @@ def _s(label: str, color: str, width: float = 1.5, dash: list[float] | None = No
     if dash:
         s["dash"] = dash
     return s
+
+
+def _points(label: str, color: str) -> uplot.Series:
+    """A series drawn as points only (no line between them)."""
+    return uplot.Series(label=label, stroke=color, width=0, points={"show": True, "size": 4, "fill": color})
 
 
 _X = uplot.Series(label="t [s]")
@@ -77,6 +101,10 @@ _SPECS: dict[str, tuple[str, tuple[uplot.Series, ...]]] = {
     ),
     "matches": ("Vectors and matches per scan", (_X, _s("vectors", "#ff7f0e"), _s("matches", "#2ca02c"))),
     "error": ("Error to ground truth", (_X, _s("|e_xy| [m]", "#d62728"), _s("|e_theta| [deg]", "#9467bd"))),
+    "status": (
+        "Status per scan (" + ", ".join(f"{i + 1} {n}" for i, n in enumerate(STATUS_NAMES)) + ")",
+        (_X, *(_points(n, "#{:02x}{:02x}{:02x}".format(*STATUS_COLORS.get(n, (0, 0, 0)))) for n in STATUS_NAMES)),
+    ),
 }
 
 

@@ -14,12 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from app.state import Frame
+from app.state import STATUS_COLORS, Frame, GlobalSearch, pose_known
+from vecloc.extraction import ScanVectors
 from vecloc.geometry import ellipse_xy
-from vecloc.localizer import Status, StepResult
+from vecloc.localizer import StepResult
 from vecloc.vmap import VectorMap
 
-__all__ = ["LAYERS", "SceneView", "arrowheads_xy", "match_lines_xy"]
+__all__ = ["LAYERS", "SceneView", "arrowheads_xy", "hypothesis_segments", "match_lines_xy"]
 
 #: layer key -> (label, visible by default)
 LAYERS: dict[str, tuple[str, bool]] = {
@@ -34,6 +35,7 @@ LAYERS: dict[str, tuple[str, bool]] = {
     "estimated": ("Estimated trajectory", True),
     "odometry": ("Odometry trajectory", True),
     "truth": ("Ground-truth trajectory", True),
+    "hypotheses": ("Global hypotheses (Where am I?)", True),
 }
 
 _Z = {
@@ -48,6 +50,7 @@ _Z = {
     "endpoint_ellipses": 0.045,
     "ellipse": 0.05,
     "robot": 0.06,
+    "hypotheses": 0.07,
 }
 _LAYER_COLORS = {
     "WALLS": (70, 70, 70),
@@ -71,8 +74,11 @@ COLORS = {
     "estimated": (20, 70, 230),
     "odometry": (170, 170, 170),
     "truth": (0, 170, 0),
+    "hypothesis_best": (255, 120, 0),
+    "hypothesis": (150, 50, 200),
 }
 _CHUNK = 512  # trajectory points per committed scene node
+_TRACKING = ("ok", "singular")  # statuses drawn in the estimate's own colour
 
 
 def arrowheads_xy(start_xy: np.ndarray, end_xy: np.ndarray, size_m: float = 0.25) -> np.ndarray:
@@ -120,6 +126,29 @@ def _robot_outline(pose, size_m: float = 0.4) -> np.ndarray:
     return _polyline_segments(pts, closed=True)
 
 
+def _ellipse_segments(xy, cov_xy, sigma: float = 3.0, n: int = 48) -> np.ndarray:
+    """Segments of the ``sigma`` ellipse of a position covariance (none when it is not finite)."""
+    cov_xy = np.asarray(cov_xy, np.float64)
+    if not (pose_known(xy) and np.isfinite(cov_xy).all()):
+        return np.zeros((0, 2, 2))
+    return _polyline_segments(ellipse_xy(np.asarray(xy, np.float64), cov_xy, sigma, n), closed=False)
+
+
+def hypothesis_segments(hypotheses, size_m: float = 0.5) -> list[np.ndarray]:
+    """Per hypothesis (pose, cov): its outline (an arrow of ``size_m`` along its heading) and its
+    3-sigma position ellipse, as (K, 2, 2) segments; hypotheses without a finite pose give none."""
+    out = []
+    for h in hypotheses:
+        pose = np.asarray(h.pose, np.float64)
+        if not pose_known(pose):
+            out.append(np.zeros((0, 2, 2)))
+            continue
+        out.append(
+            np.concatenate([_robot_outline(pose, size_m), _ellipse_segments(pose[:2], np.asarray(h.cov)[:2, :2])])
+        )
+    return out
+
+
 def _to3(seg_xy: np.ndarray, z: float) -> np.ndarray:
     seg = np.asarray(seg_xy, np.float32).reshape(-1, 2, 2)
     out = np.empty((seg.shape[0], 2, 3), np.float32)
@@ -146,6 +175,8 @@ class SceneView:
         self._nodes: dict[str, list] = {k: [] for k in LAYERS}
         self._handles: dict[str, object] = {}
         self._traj = {k: _Traj() for k in ("estimated", "odometry", "truth")}
+        self._labels: list = []  # hypothesis labels
+        self.hypotheses_drawn = 0
         self.map_bbox = (-1.0, -1.0, 1.0, 1.0)
         self.scene.set_up_direction("+z")
 
@@ -189,6 +220,9 @@ class SceneView:
         for h in self._nodes[layer]:
             # an empty node stays hidden (it holds one placeholder segment)
             h.visible = bool(visible) and not self._empty(h)
+        if layer == "hypotheses":
+            for lab in self._labels:
+                lab.visible = bool(visible)
 
     @staticmethod
     def _empty(h) -> bool:
@@ -200,6 +234,11 @@ class SceneView:
             self._handles.pop(h.name, None)
             h.remove()
         self._nodes[layer] = []
+        if layer == "hypotheses":
+            for lab in self._labels:
+                lab.remove()
+            self._labels = []
+            self.hypotheses_drawn = 0
 
     # -- map ---------------------------------------------------------------------------------------
     def draw_map(self, vm: VectorMap) -> None:
@@ -223,7 +262,7 @@ class SceneView:
         x0, y0, x1, y1 = self.map_bbox
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         span = max(x1 - x0, y1 - y0, 2.0)
-        if around_xy is not None:
+        if around_xy is not None and pose_known(around_xy):  # no pose yet (global): the whole map
             cx, cy = float(around_xy[0]), float(around_xy[1])
             span = span_m or 16.0
         h = 0.62 * span / math.tan(math.radians(75.0) / 2)
@@ -237,7 +276,9 @@ class SceneView:
             cam.look_at = (cx, cy, 0.0)
 
     def follow(self, client: viser.ClientHandle, pose) -> None:
-        """Keep the camera's height, looking down on the robot (north up)."""
+        """Keep the camera's height, looking down on the robot (north up); no pose yet: stay."""
+        if not pose_known(np.asarray(pose)[:2]):
+            return
         cam = client.camera
         h = float(np.linalg.norm(np.asarray(cam.position) - np.asarray(cam.look_at)))
         h = h if np.isfinite(h) and h > 1.0 else 20.0
@@ -248,11 +289,18 @@ class SceneView:
 
     # -- the scan on screen ------------------------------------------------------------------------
     def draw_frame(self, frame: Frame, vm: VectorMap) -> None:
+        """The scan on screen at its pose. With no pose yet (status ``global`` before a hypothesis,
+        a NaN pose) the scan, its vectors and the estimate are hidden: there is nowhere to draw them."""
         res: StepResult = frame.result
-        pose = res.pose
-        vec = res.vectors.transformed(pose)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        pts = res.points_xy @ np.array([[c, s], [-s, c]]) + pose[:2]
+        pose = np.asarray(res.pose, np.float64)
+        known = pose_known(pose)
+        if known:
+            vec = res.vectors.transformed(pose)
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            pts = res.points_xy @ np.array([[c, s], [-s, c]]) + pose[:2]
+        else:
+            vec = ScanVectors.empty()
+            pts = np.zeros((0, 2))
         p3 = np.zeros((max(len(pts), 1), 3), np.float32)
         p3[: len(pts), :2] = pts
         p3[:, 2] = _Z["points"]
@@ -275,12 +323,14 @@ class SceneView:
             if h.visible != visible:
                 h.visible = visible
         matched = np.zeros(len(vec), bool)
-        matched[res.matches.scan_index] = True
+        if known:
+            matched[res.matches.scan_index] = True
         seg = np.stack([vec.start_xy, vec.end_xy], axis=1)
         colors = np.where(matched[:, None], COLORS["vector_matched"], COLORS["vector_unmatched"])
         self._segments("vectors", "/scan/vectors", seg, colors, 4.0)
-        self._segments("matches", "/scan/matches/lines", match_lines_xy(vec, res.matches, vm), COLORS["matches"], 1.5)
-        mi = np.unique(res.matches.map_index)
+        lines = match_lines_xy(vec, res.matches, vm) if known else np.zeros((0, 2, 2))
+        self._segments("matches", "/scan/matches/lines", lines, COLORS["matches"], 1.5)
+        mi = np.unique(res.matches.map_index) if known else np.zeros(0, np.int64)
         self._segments(
             "matches",
             "/scan/matches/map",
@@ -290,15 +340,23 @@ class SceneView:
         )
         x0, y0, x1, y1 = (float(v) for v in res.candidate_box)
         box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-        self._segments("candidate", "/scan/candidate", _polyline_segments(box, closed=True), COLORS["candidate"], 1.5)
-        parts = [(_robot_outline(res.predicted_pose), COLORS["predicted"])]
-        if frame.truth_xyt is not None:
+        has_box = np.isfinite(box).all() and x1 > x0 and y1 > y0  # global localization has none
+        box_seg = _polyline_segments(box, closed=True) if has_box else np.zeros((0, 2, 2))
+        self._segments("candidate", "/scan/candidate", box_seg, COLORS["candidate"], 1.5)
+        status = str(res.status)
+        own = COLORS["robot"] if status in _TRACKING else STATUS_COLORS.get(status, COLORS["robot"])
+        parts = []
+        if pose_known(res.predicted_pose) and not np.array_equal(res.predicted_pose, pose):
+            parts.append((_robot_outline(res.predicted_pose), COLORS["predicted"]))
+        if frame.truth_xyt is not None and pose_known(frame.truth_xyt):
             parts.append((_robot_outline(frame.truth_xyt), COLORS["truth_pose"]))
-        parts.append((_robot_outline(pose), COLORS["robot"]))  # last: drawn on top
-        robot = np.concatenate([p for p, _ in parts])
-        robot_colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in parts])
+        if known:
+            parts.append((_robot_outline(pose), own))  # last: drawn on top
+        robot = np.concatenate([p for p, _ in parts]) if parts else np.zeros((0, 2, 2))
+        robot_colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in parts]) if parts else np.zeros((0, 3))
         self._segments("robot", "/robot", robot, robot_colors, 2.5)
-        self._segments("ellipse", "/pose/ellipse", self._pose_ellipse(res), COLORS["ellipse"], 2.0)
+        ell_color = COLORS["ellipse"] if status in _TRACKING else own
+        self._segments("ellipse", "/pose/ellipse", self._pose_ellipse(res), ell_color, 2.0)
         if self.visible["endpoint_ellipses"] or self._nodes["endpoint_ellipses"]:
             self._segments(
                 "endpoint_ellipses",
@@ -310,11 +368,12 @@ class SceneView:
 
     @staticmethod
     def _pose_ellipse(res: StepResult) -> np.ndarray:
-        """The 3-sigma position ellipse and the 3-sigma heading wedge of the pose."""
-        cov = np.asarray(res.cov)
-        if res.status == Status.TOO_FEW_MATCHES and not np.isfinite(cov).all():
+        """The 3-sigma position ellipse and the 3-sigma heading wedge of the pose (none without a
+        finite pose and covariance)."""
+        cov = np.asarray(res.cov, np.float64)
+        if not (pose_known(res.pose) and np.isfinite(cov).all()):
             return np.zeros((0, 2, 2))
-        ell = _polyline_segments(ellipse_xy(res.pose[:2], cov[:2, :2], 3.0, 48), closed=False)
+        ell = _ellipse_segments(res.pose[:2], cov[:2, :2])
         x, y, th = (float(v) for v in res.pose)
         dth = 3.0 * math.sqrt(max(cov[2, 2], 0.0))
         r = 0.8
@@ -331,6 +390,48 @@ class SceneView:
             for p, c in zip(xy, cov):
                 parts.append(_polyline_segments(ellipse_xy(p, c, 3.0, 20)))
         return np.concatenate(parts) if parts else np.zeros((0, 2, 2))
+
+    # -- global hypotheses -------------------------------------------------------------------------
+    def draw_hypotheses(self, search: GlobalSearch | None, selected: int | None = None) -> None:
+        """The hypotheses of a *Where am I?*: each an arrow at its pose with its 3-sigma ellipse and
+        a label (rank, score, share of the scan explained); the best in orange and thicker, the
+        others purple; ``selected`` (the one the GUI would adopt) also thicker. None: clear them."""
+        hyps = () if search is None else search.result.hypotheses
+        segs = hypothesis_segments(hyps)
+        thick = {0} | ({selected} if selected is not None else set())
+        best = [s for i, s in enumerate(segs) if i in thick]
+        rest = [s for i, s in enumerate(segs) if i not in thick]
+        best_colors = [
+            np.tile(COLORS["hypothesis_best"] if i == 0 else COLORS["hypothesis"], (len(s), 1))
+            for i, s in enumerate(segs)
+            if i in thick
+        ]
+        cat = lambda parts: np.concatenate(parts) if parts else np.zeros((0, 2, 2))  # noqa: E731
+        colors = np.concatenate(best_colors) if best_colors else np.zeros((0, 3))
+        self._segments("hypotheses", "/global/best", cat(best), colors, 4.0)
+        self._segments("hypotheses", "/global/others", cat(rest), COLORS["hypothesis"], 2.0)
+        visible = self.visible["hypotheses"]
+        shown = [(i, h) for i, h in enumerate(hyps) if pose_known(h.pose)]
+        for n, (i, h) in enumerate(shown):
+            text = f"#{i + 1} {h.score:.2f} ({100 * h.explained_fraction:.0f} %)"
+            pos = (float(h.pose[0]) + 0.3, float(h.pose[1]) + 0.3, _Z["hypotheses"])
+            if n < len(self._labels):
+                lab = self._labels[n]
+                if lab.text != text:
+                    lab.text = text
+                lab.position = pos
+                if lab.visible != visible:
+                    lab.visible = visible
+            else:
+                self._labels.append(
+                    self.scene.add_label(
+                        f"/global/label{n}", text, position=pos, font_screen_scale=0.8, visible=visible
+                    )
+                )
+        for lab in self._labels[len(shown) :]:
+            lab.remove()
+        del self._labels[len(shown) :]
+        self.hypotheses_drawn = len(shown)
 
     # -- trajectories ------------------------------------------------------------------------------
     def draw_trajectory(self, layer: str, xy: np.ndarray, key: tuple = ()) -> None:

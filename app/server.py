@@ -5,6 +5,9 @@ one loop thread advances the source, redraws the scene, and refreshes plots and 
 Every browser that connects sees the same scene and GUI. Known errors (a bad file, a port that
 does not open) become notifications; the server keeps running.
 
+*Where am I?* runs global localization on the scan on screen (:meth:`app.state.AppState.where_am_i`)
+and draws its hypotheses; one of them can be adopted as the localizer's pose.
+
 Paths typed in the browser are resolved inside the workspace (:class:`app.security.Workspace`);
 connections are checked before viser sees them (:class:`app.security.AccessPolicy`): see
 docs/security.md.
@@ -29,7 +32,7 @@ import viser
 from app import security, sources
 from app.plots import Plots
 from app.scene import LAYERS, SceneView
-from app.state import SPEEDS, AppState, Frame
+from app.state import SPEEDS, AppState, Frame, GlobalSearch
 from vecloc.errors import VeclocError
 from vecloc.params import LocalizerParams, field_specs
 from vecloc.vmap import VectorMap, load_map
@@ -63,7 +66,8 @@ class DashboardConfig:
     paused: bool = False
     record_dir: str = "recordings"  # relative: inside the workspace
     export_dir: str = "static"  # relative: inside the workspace
-    init_pose: tuple[float, float, float] | None = None  # live and log sources start here when given
+    # live and log sources start here when given; "global": every source starts with global localization
+    init_pose: tuple[float, float, float] | str | None = None
     workspace: str | None = None  # the folder paths typed in the browser resolve in (None: the current one)
     require_token: bool | None = None  # None: when the host is not the loopback
     token: str | None = None  # the access token (None: a random one when required)
@@ -118,6 +122,8 @@ class Dashboard:
         self._status_text = ""
         self._follow = True
         self._live_error_seen: BaseException | None = None
+        self._global_drawn = -1  # the state's global_serial last drawn
+        self._hyp_options: tuple[str, ...] = ()
         self.map_editor = None
         self._build_gui()
         self.server.on_client_connect(self._on_connect)
@@ -167,6 +173,7 @@ class Dashboard:
         self._tabs = tabs = gui.add_tab_group()
         with tabs.add_tab("Run"):
             self._build_playback()
+            self._build_global()
             self._build_sources()
         with tabs.add_tab("Tuning"):
             self._build_params()
@@ -190,6 +197,11 @@ class Dashboard:
             self.gui_follow = gui.add_checkbox("Follow robot", True, hint="keep the camera over the robot")
             self.gui_fit = gui.add_button("Fit view to map")
             self.gui_init_pose = gui.add_vector3("Initial pose (x m, y m, theta rad)", (0.0, 0.0, 0.0), step=0.01)
+            self.gui_init_global = gui.add_checkbox(
+                "Start with global localization",
+                False,
+                hint="init global: no initial pose, the localizer finds it (restart, trials, logs and the LMS200)",
+            )
             self.gui_restart = gui.add_button("Restart from initial pose")
 
         @self.gui_transport.on_click
@@ -239,14 +251,53 @@ class Dashboard:
         @self.gui_restart.on_click
         @g("Restart")
         def _(ev) -> None:
+            glob = bool(self.gui_init_global.value)
             pose = tuple(float(v) for v in self.gui_init_pose.value)
             if self.state.live is not None:
-                self.state.reset_live(pose)
+                self.state.reset_live("global" if glob else pose)
                 return
             rep = self.state.replay
             if rep is None:
                 raise VeclocError("no source to restart")
-            self.open_replay(dataclasses.replace(rep, init_pose=pose), use_map=False)
+            self.open_replay(dataclasses.replace(rep, init_pose=pose, init_global=glob), use_map=False)
+
+    def _build_global(self) -> None:
+        gui = self.server.gui
+        g = self._guard
+        with gui.add_folder("Where am I?"):
+            self.gui_where = gui.add_button(
+                "Where am I?", hint="global localization on the scan on screen, with no prior pose"
+            )
+            self.gui_hypothesis = gui.add_dropdown("Hypothesis", ("(none)",), initial_value="(none)")
+            self.gui_adopt = gui.add_button(
+                "Adopt hypothesis", hint="start the localizer again there (a replay: from the scan searched on)"
+            )
+            self.gui_clear_hyp = gui.add_button("Clear hypotheses")
+            self.gui_global_info = gui.add_markdown("")
+
+        @self.gui_where.on_click
+        @g("Where am I?")
+        def _(ev) -> None:
+            self.where_am_i()
+
+        @self.gui_hypothesis.on_update
+        def _(ev) -> None:
+            with self._draw_lock, self.server.atomic():
+                self.view.draw_hypotheses(self.state.global_search, self._selected_hypothesis())
+
+        @self.gui_adopt.on_click
+        @g("Adopt hypothesis")
+        def _(ev) -> None:
+            i = self._selected_hypothesis()
+            if i is None:
+                raise VeclocError("choose a hypothesis first ('Where am I?' finds them)")
+            self.adopt_hypothesis(i)
+
+        @self.gui_clear_hyp.on_click
+        @g("Clear hypotheses")
+        def _(ev) -> None:
+            self.state.clear_global()
+            self._draw_global()
 
     def _build_sources(self) -> None:
         gui = self.server.gui
@@ -292,18 +343,18 @@ class Dashboard:
         def _(ev) -> None:
             self.notify("Simulated trial", f"simulating the {self.gui_trial.value} world ...")
             rep = sources.builtin_trial(str(self.gui_trial.value), speed_mps=float(self.gui_trial_speed.value))
-            self.open_replay(rep)
+            self.open_replay(self._with_init(rep))
 
         @self.gui_log_open.on_click
         @g("Open log")
         def _(ev) -> None:
             path = self.workspace.read_path(self.gui_log_path.value, "log file")
-            self.open_replay(sources.load_replay(path), use_map=False)
+            self.open_replay(self._with_init(sources.load_replay(path)), use_map=False)
 
         @self.gui_log_upload.on_upload
         @g("Upload log")
         def _(ev) -> None:
-            self.open_replay(sources.load_replay(self._save_upload(ev)), use_map=False)
+            self.open_replay(self._with_init(sources.load_replay(self._save_upload(ev))), use_map=False)
 
         @self.gui_connect.on_click
         @g("LMS200")
@@ -349,6 +400,54 @@ class Dashboard:
         @g("Export")
         def _(ev) -> None:
             self.export_current(self.gui_export_name.value.strip())
+
+    def _with_init(self, replay: sources.Replay) -> sources.Replay:
+        """The replay started as the GUI says: with global localization when it is ticked."""
+        return dataclasses.replace(replay, init_global=True) if self.gui_init_global.value else replay
+
+    # -- Where am I? -------------------------------------------------------------------------------
+    def where_am_i(self) -> GlobalSearch:
+        """Global localization on the scan on screen; the hypotheses drawn, listed and summed up."""
+        gs = self.state.where_am_i()
+        self._draw_global()
+        self._update_status(force=True)
+        return gs
+
+    def adopt_hypothesis(self, i: int) -> None:
+        """Start the localizer at hypothesis ``i`` of the last search and show the result."""
+        frame = self.state.adopt_hypothesis(i)
+        if frame is not None:
+            self._show(frame)
+            self._draw_estimated()
+        h = self.state.global_search.result.hypotheses[i] if self.state.global_search else None
+        if h is not None:
+            x, y, th = (float(v) for v in h.pose)
+            self.notify(
+                "Adopt hypothesis", f"the localizer starts again at {x:.2f} m, {y:.2f} m, {math.degrees(th):.1f} deg"
+            )
+
+    def _selected_hypothesis(self) -> int | None:
+        """The hypothesis chosen in the dropdown (a value the server did not offer is none)."""
+        v = str(self.gui_hypothesis.value)
+        return self._hyp_options.index(v) if v in self._hyp_options else None
+
+    def _draw_global(self) -> None:
+        """The hypotheses in the scene, the dropdown and the table, after a search or a clear."""
+        st = self.state
+        gs = st.global_search
+        self._global_drawn = st.global_serial
+        hyps = gs.result.hypotheses if gs is not None else ()
+        options = tuple(
+            f"#{i + 1}: {h.score:.2f} at {h.pose[0]:.2f}, {h.pose[1]:.2f} m, {math.degrees(h.pose[2]):.1f} deg"
+            for i, h in enumerate(hyps)
+        )
+        self._hyp_options = options
+        self.gui_hypothesis.options = options or ("(none)",)
+        self.gui_hypothesis.value = options[0] if options else "(none)"
+        self.gui_global_info.content = global_markdown(gs)
+        with self._draw_lock, self.server.atomic():
+            self.view.draw_hypotheses(gs, 0 if options else None)
+        self.server.flush()
 
     def _box_path(self, path: str | None) -> str:
         """A path from the command line as a path box shows it: relative to the workspace when inside it."""
@@ -527,7 +626,9 @@ class Dashboard:
         self.gui_timeline.max = max(1, len(replay) - 1)
         self.gui_timeline.disabled = False
         self.gui_init_pose.value = tuple(float(v) for v in replay.start_pose)
+        self.gui_init_global.value = bool(replay.init_global)
         self._plot_serial = -1
+        self._draw_global()
         self.notify("Source", f"{replay.name}: {replay.summary or f'{len(replay)} scans'}", "success")
 
     def _save_upload(self, ev) -> Path:
@@ -542,8 +643,12 @@ class Dashboard:
         self._open_live_source(src)
 
     def _open_live_source(self, src: sources.LiveSource, init_pose=None) -> None:
-        pose = tuple(float(v) for v in (init_pose if init_pose is not None else self.gui_init_pose.value))
+        if isinstance(init_pose, str) or (init_pose is None and self.gui_init_global.value):
+            pose = "global"  # no initial pose: global localization finds it
+        else:
+            pose = tuple(float(v) for v in (init_pose if init_pose is not None else self.gui_init_pose.value))
         self.state.open_live(src, init_pose=pose)
+        self._draw_global()
         self.gui_timeline.disabled = True  # live: no timeline to scrub
         self._live_error_seen = None
         with self._draw_lock, self.server.atomic():
@@ -673,7 +778,9 @@ class Dashboard:
         try:
             if cfg.map_path:
                 self.load_map_file(cfg.map_path, list(cfg.map_layers) if cfg.map_layers else None)
-            if cfg.init_pose is not None:
+            if cfg.init_pose == "global":
+                self.gui_init_global.value = True
+            elif cfg.init_pose is not None:
                 self.gui_init_pose.value = tuple(float(v) for v in cfg.init_pose)
             if cfg.log_path:
                 self.open_replay(sources.load_replay(cfg.log_path, init_pose=cfg.init_pose), use_map=False)
@@ -681,7 +788,7 @@ class Dashboard:
                 self.open_live(cfg.lms200_port, cfg.baud)
             else:
                 rep = sources.builtin_trial(cfg.trial, speed_mps=cfg.trial_speed_mps, max_scans=cfg.max_scans)
-                self.open_replay(rep, use_map=not cfg.map_path)
+                self.open_replay(self._with_init(rep), use_map=not cfg.map_path)
         except VeclocError as err:
             self.notify("Start", str(err), "error")
         self._attach_map_editor()
@@ -741,6 +848,8 @@ class Dashboard:
             self._last_plot = now
             self._draw_estimated()
             self._update_plots()
+        if st.global_serial != self._global_drawn:  # cleared by a new source or map
+            self._draw_global()
         self._update_status()
         while st.errors:
             self.notify("Error", st.errors.popleft(), "error")
@@ -840,7 +949,17 @@ def status_markdown(st: dict, last_ms: float, lat: list[float]) -> str:
     )
     x, y, th = st["pose"]
     sx, sy, sth = st["sigma3"]
-    line3 = f"pose {x:.2f} m, {y:.2f} m, {np.degrees(th):.1f} deg; 3-sigma {sx:.3f} m, {sy:.3f} m, {np.degrees(sth):.2f} deg"
+    if not st.get("pose_known", True):
+        line3 = "pose unknown: global localization is gathering evidence"
+    else:
+        line3 = (
+            f"pose {x:.2f} m, {y:.2f} m, {np.degrees(th):.1f} deg; "
+            f"3-sigma {sx:.3f} m, {sy:.3f} m, {np.degrees(sth):.2f} deg"
+        )
+        if st.get("status") == "global":
+            line3 = "best global hypothesis so far: " + line3
+        elif st.get("status") == "lost":
+            line3 = "lost (global localization is searching): " + line3
     if "error_m" in st:
         line3 += f"; error {st['error_m']:.3f} m, {np.degrees(st['error_rad']):.2f} deg"
     if "live_received" in st:
@@ -853,4 +972,52 @@ def status_markdown(st: dict, last_ms: float, lat: list[float]) -> str:
         line4 = f"{st['source']}: {state} at {st['speed']:g}x (measured {st['replay_factor']:.1f}x)"
     lat_txt = f"param change -> scene sent {last_ms:.1f} ms (max {max(lat):.1f})" if lat else "param change -> scene: -"
     rerun = "" if st["rerun_progress"] >= 1 else f"; re-run {100 * st['rerun_progress']:.0f} %"
-    return "  \n".join([line1, line2, line3, f"{line4}; params v{st['version']}; {lat_txt}{rerun}"])
+    lines = [line1, line2, line3, f"{line4}; params v{st['version']}; {lat_txt}{rerun}"]
+    if "global" in st:
+        lines.append(global_line(st["global"]))
+    return "  \n".join(lines)
+
+
+def global_line(g: dict) -> str:
+    """The status line's account of the last *Where am I?* (:meth:`app.state.GlobalSearch.summary`)."""
+    n = g["n_hypotheses"]
+    head = f"**Where am I?** (scan {g['scan'] + 1}): "
+    if g["status"] == "found":
+        head += f"**found** ({n} hypothes{'is' if n == 1 else 'es'})"
+    elif g["status"] == "ambiguous":
+        head += f"**ambiguous** with {n} hypotheses"
+    else:
+        head += "**none**" + (f" ({g['reason']})" if g.get("reason") else "")
+    if "best_pose" in g:
+        x, y, th = g["best_pose"]
+        head += (
+            f"; best {g['best_score']:.2f} at {x:.2f} m, {y:.2f} m, {np.degrees(th):.1f} deg, "
+            f"explains {100 * g['best_explained']:.0f} %"
+        )
+        if "best_error_m" in g:
+            head += f", {g['best_error_m']:.3f} m from the truth"
+    head += f"; search {g['search_ms']:.0f} ms"
+    if g.get("index_ms", 0) > 0:
+        head += f" (+ pair index {g['index_ms']:.0f} ms, once per map)"
+    return head
+
+
+def global_markdown(gs: GlobalSearch | None) -> str:
+    """The table of hypotheses under the *Where am I?* button."""
+    if gs is None:
+        return "No hypotheses: press *Where am I?* to search the whole map for the scan on screen."
+    hyps = gs.result.hypotheses
+    text = global_line(gs.summary())
+    if not hyps:
+        return text
+    err = gs.errors_m()
+    rows = ["| # | score | x [m] | y [m] | theta [deg] | explained |" + (" truth [m] |" if err is not None else "")]
+    rows.append("|---|---|---|---|---|---|" + ("---|" if err is not None else ""))
+    for i, h in enumerate(hyps[:10]):
+        row = (
+            f"| {i + 1} | {h.score:.2f} | {h.pose[0]:.2f} | {h.pose[1]:.2f} | {np.degrees(h.pose[2]):.1f} | "
+            f"{100 * h.explained_fraction:.0f} % |"
+        )
+        rows.append(row + (f" {err[i]:.3f} |" if err is not None else ""))
+    more = f"  \n({len(hyps) - 10} more)" if len(hyps) > 10 else ""
+    return text + "\n\n" + "\n".join(rows) + more

@@ -60,7 +60,8 @@ class Replay:
     """A finished run: ``scans`` in time order, ``truth_xyt`` (N, 3) map-frame ground truth or None.
 
     ``init_pose`` is where the localizer starts (map frame); ``map`` is the map that goes with the
-    run when it brings one (simulated trials), else None.
+    run when it brings one (simulated trials), else None. ``init_global``: the localizer starts with
+    no pose and finds it by global localization (``--init global``); ``init_pose`` is then unused.
     """
 
     name: str
@@ -69,6 +70,7 @@ class Replay:
     init_pose: tuple[float, float, float] | None = None
     map: VectorMap | None = None
     summary: str = ""
+    init_global: bool = False
 
     def __post_init__(self) -> None:
         if not self.scans:
@@ -97,6 +99,11 @@ class Replay:
         odom = self.scans[0].odom_pose
         return tuple(float(v) for v in odom) if odom is not None else (0.0, 0.0, 0.0)
 
+    @property
+    def localizer_init(self) -> tuple[float, float, float] | str:
+        """What :class:`vecloc.localizer.Localizer` is started with: ``"global"`` or the start pose."""
+        return "global" if self.init_global else self.start_pose
+
 
 def odometry_in_map(scans: list[Scan], start_pose) -> np.ndarray:
     """(N, 3) odometry poses moved into the map frame so the first one sits at ``start_pose``.
@@ -116,10 +123,17 @@ def odometry_in_map(scans: list[Scan], start_pose) -> np.ndarray:
 
 
 def load_replay(path: str | Path, *, init_pose=None) -> Replay:
-    """A replay of any log vecloc reads (CARMEN, ROS bag, LMS200 capture, a dashboard recording)."""
+    """A replay of any log vecloc reads (CARMEN, ROS bag, LMS200 capture, a dashboard recording).
+
+    ``init_pose``: (x, y, theta), None (the first odometry pose) or ``"global"`` (no start pose:
+    global localization finds it)."""
     from vecloc.logs import read_scans
 
     scans, stats = read_scans(path)
+    if isinstance(init_pose, str):
+        if init_pose != "global":
+            raise SourceError(f"initial pose must be x,y,theta or 'global', got {init_pose!r}")
+        return Replay(Path(path).name, scans, None, None, None, stats.summary(), init_global=True)
     return Replay(Path(path).name, scans, None, init_pose, None, stats.summary())
 
 

@@ -12,15 +12,27 @@ whole replay with the current parameters through :class:`vecloc.localizer.Locali
 its track in when done; it is started on every change when ``auto_rerun`` is on and restarted
 (not queued) when parameters change again while it runs.
 
+Rows are computed forward by a :class:`vecloc.localizer.Localizer` kept along the replay (the
+*chain*): the same steps as ``vecloc localize`` (odometry or scan-to-scan prediction, consensus,
+the lost status, global localization at the start with ``init_global`` and when lost). When the
+chain is not at the row before (after a seek or a re-run), a new one starts from that row's
+stored prediction.
+
 Live sources feed scans through a one-place slot (:class:`app.sources.LatestSlot`): the loop
 takes the newest scan, steps the localizer and draws; frames that arrive meanwhile are dropped,
 never queued.
+
+*Where am I?* (:meth:`AppState.where_am_i`) runs :func:`vecloc.globalloc.global_localize` on the
+scan on screen; :meth:`AppState.adopt_hypothesis` starts the localizer again at one of its
+hypotheses (a replay from that scan on, the live localizer at once).
 """
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -31,13 +43,26 @@ import numpy as np
 
 from app.sources import LiveSource, Replay, odometry_in_map
 from vecloc.errors import ParameterError, VeclocError
-from vecloc.geometry import relative, wrap_angle
-from vecloc.localizer import Localizer, Status, StepResult, predict, process_scan
+from vecloc.extraction import extract_vectors
+from vecloc.geometry import wrap_angle
+from vecloc.globalloc import GlobalResult, GlobalTracker, PairIndex, build_pair_index, global_localize
+from vecloc.localizer import Localizer, Status, StepResult, process_scan
+from vecloc.matching import Matches
 from vecloc.params import LocalizerParams, field_specs, load_params, save_params
-from vecloc.scan import Scan
+from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
 
-__all__ = ["SPEEDS", "STATUS_NAMES", "AppState", "Frame", "Track", "load_params_quietly"]
+__all__ = [
+    "SPEEDS",
+    "STATUS_COLORS",
+    "STATUS_NAMES",
+    "AppState",
+    "Frame",
+    "GlobalSearch",
+    "Track",
+    "load_params_quietly",
+    "pose_known",
+]
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +70,75 @@ log = logging.getLogger(__name__)
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 STATUS_NAMES = tuple(s.value for s in Status)
 _STATUS_CODE = {s: i for i, s in enumerate(Status)}
+#: colour of each status (RGB) in the scene, the plots and exports: tracking blue / green, a kept
+#: prediction orange, lost red, no pose yet (global localization) purple
+STATUS_COLORS: dict[str, tuple[int, int, int]] = {
+    "ok": (20, 70, 230),
+    "singular": (0, 150, 150),
+    "too_few_matches": (240, 140, 0),
+    "rejected": (200, 110, 40),
+    "lost": (220, 20, 20),
+    "global": (150, 50, 200),
+}
 TIMING_KEYS = ("extract", "match", "estimate", "total")
+_GLOBAL = _STATUS_CODE[Status.GLOBAL]
+
+
+def pose_known(pose) -> bool:
+    """Whether a pose is a pose (global localization reports NaN while it has no hypothesis)."""
+    return bool(np.isfinite(np.asarray(pose, np.float64)).all())
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalSearch:
+    """One *Where am I?*: the result of :func:`vecloc.globalloc.global_localize` on scan
+    ``scan_index`` (``t_s`` its time), the wall time of the search and of building the pair index
+    (0 when it was built before), and the truth at that scan when the run has it."""
+
+    result: GlobalResult
+    scan_index: int
+    t_s: float
+    search_s: float
+    index_s: float
+    truth_xyt: np.ndarray | None = None
+    live: bool = False
+
+    def errors_m(self) -> np.ndarray | None:
+        """Distance of each hypothesis from the truth [m] (None without truth)."""
+        if self.truth_xyt is None or not self.result.hypotheses:
+            return None
+        xy = np.array([h.pose[:2] for h in self.result.hypotheses])
+        return np.hypot(xy[:, 0] - self.truth_xyt[0], xy[:, 1] - self.truth_xyt[1])
+
+    def summary(self) -> dict:
+        r = self.result
+        out = {
+            "scan": self.scan_index,
+            "status": r.status.value,
+            "n_hypotheses": len(r.hypotheses),
+            "search_ms": 1e3 * self.search_s,
+            "index_ms": 1e3 * self.index_s,
+            "reason": r.reason,
+        }
+        best = r.best
+        if best is not None:
+            out.update(
+                best_pose=tuple(float(v) for v in best.pose),
+                best_score=float(best.score),
+                best_explained=float(best.explained_fraction),
+            )
+            err = self.errors_m()
+            if err is not None:
+                out["best_error_m"] = float(err[0])
+        return out
+
+
+@dataclass
+class _Chain:
+    """The localizer that computes a replay's rows forward: ``k`` the last row it stepped."""
+
+    loc: Localizer
+    k: int
 
 
 def load_params_quietly(path: str | Path) -> LocalizerParams:
@@ -107,9 +200,10 @@ class Track:
         self.status = np.full(cap, -1, np.int8)
         self.timings_s = np.full((cap, len(TIMING_KEYS)), np.nan)
         self.version = np.full(cap, -1, np.int64)
+        self.reason = np.full(cap, "", object)
         if "t" in old:
             m = old["t"].shape[0]
-            for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status"):
+            for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status", "reason"):
                 getattr(self, name)[:m] = old[name]
             self.timings_s[:m] = old["timings_s"]
             self.version[:m] = old["version"]
@@ -130,13 +224,25 @@ class Track:
         self.n_vectors[k] = res.n_scan_vectors
         self.n_matches[k] = res.n_matches
         self.status[k] = _STATUS_CODE[res.status]
+        self.reason[k] = res.reason
         self.timings_s[k] = [res.timings_s.get(key, np.nan) for key in TIMING_KEYS]
         self.version[k] = version
 
     def copy_row(self, src: Track, k: int) -> None:
         """Row k of ``src`` into this track."""
         self.n = max(self.n, k + 1)
-        for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status", "timings_s"):
+        for name in (
+            "t",
+            "pose",
+            "cov",
+            "pred_pose",
+            "pred_cov",
+            "n_vectors",
+            "n_matches",
+            "status",
+            "reason",
+            "timings_s",
+        ):
             getattr(self, name)[k] = getattr(src, name)[k]
         self.version[k] = src.version[k]
 
@@ -199,7 +305,13 @@ class AppState:
         self.replay_factor = 0.0
         self._times = np.zeros(0)
         self._odom_map = np.zeros((0, 3))
-        self._prev_odom = np.zeros(0, np.int64)
+        self._chain: _Chain | None = None  # the localizer computing the replay forward
+        self._resets: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # replay row -> adopted (pose, cov)
+        # global localization: the map's pair index (built once per map), the last Where am I?
+        self._pair_index: tuple[VectorMap, PairIndex, float] | None = None
+        self._index_lock = threading.Lock()
+        self.global_search: GlobalSearch | None = None
+        self.global_serial = 0  # bumps whenever the hypotheses change
         # background re-run
         self._bg_thread: threading.Thread | None = None
         self._bg_cancel = threading.Event()
@@ -240,13 +352,9 @@ class AppState:
                 self.map = replay.map
             self._times = replay.times_s
             self._odom_map = odometry_in_map(replay.scans, replay.start_pose)
-            prev = np.full(len(replay), -1, np.int64)
-            last = -1
-            for k, s in enumerate(replay.scans):
-                prev[k] = last
-                if s.odom_pose is not None:
-                    last = k
-            self._prev_odom = prev
+            self._chain = None
+            self._resets = {}
+            self._clear_global()
             self.version += 1
             self.track = Track(len(replay))
             self.index = 0
@@ -261,13 +369,17 @@ class AppState:
             return frame
 
     def open_live(self, source: LiveSource, init_pose=(0.0, 0.0, 0.0)) -> None:
-        """Switch to a live source (already started or not); the localizer starts at ``init_pose``."""
+        """Switch to a live source (already started or not); the localizer starts at ``init_pose``
+        (x, y, theta), or with ``"global"`` finds its pose by global localization."""
         with self._lock:
             self.cancel_rerun()
             self.close_live()
             self.replay = None
+            self._chain = None
+            self._resets = {}
+            self._clear_global()
             self.live = source
-            self._localizer = Localizer(self.map, self.params, init_pose=init_pose)
+            self._localizer = self._new_localizer(init_pose)
             self._live_scans = []
             self.track = Track()
             self.track.n = 0
@@ -282,11 +394,12 @@ class AppState:
                 source.start()
 
     def reset_live(self, pose, cov=None) -> None:
-        """Start the live localizer again from ``pose`` (x, y, theta) [m, m, rad]."""
+        """Start the live localizer again from ``pose`` (x, y, theta) [m, m, rad], or with
+        ``"global"`` from nothing (global localization)."""
         with self._lock:
             if self._localizer is None:
                 raise VeclocError("no live source is running")
-            self._localizer.reset(pose, cov)
+            self._localizer = self._new_localizer(pose, cov)
 
     def close_live(self) -> None:
         with self._lock:
@@ -297,11 +410,13 @@ class AppState:
 
     # -- map and parameters ------------------------------------------------------------------------
     def set_map(self, vm: VectorMap) -> Frame | None:
-        """Use another map from now on and re-process the scan on screen."""
+        """Use another map from now on and re-process the scan on screen (hypotheses found on
+        the old map are cleared)."""
         with self._lock:
             self.map = vm
             if self._localizer is not None:
                 self._localizer.set_map(vm)
+            self._clear_global()
             return self._changed()
 
     def set_params(self, params: LocalizerParams) -> Frame | None:
@@ -344,27 +459,102 @@ class AppState:
             if self.frame is None:
                 return None
             old = self.frame.result
+            if not pose_known(old.predicted_pose) or old.status is Status.GLOBAL:
+                # no pose yet: nothing to re-process from; the scan is shown with the new segmentation
+                res = self._unprocessed(self.frame.scan, old.pose, old.cov, old.reason)
+                return self._set_frame(self.frame.index, self.frame.scan, res)
             res = process_scan(self.frame.scan, self.map, self.params, old.predicted_pose, old.predicted_cov)
             return self._set_frame(self.frame.index, self.frame.scan, res)
         if self.replay is None:
             return None
         return self._compute_to(self.index)
 
+    # -- localizers ---------------------------------------------------------------------------------
+    def pair_index(self, vm: VectorMap | None = None) -> tuple[PairIndex, float]:
+        """The pair index of ``vm`` (default: the current map) for global localization, built once
+        per map; returns it and the seconds its build took now (0 when it was built before)."""
+        vm = self.map if vm is None else vm
+        with self._index_lock:
+            cached = self._pair_index
+            if cached is not None and cached[0] is vm:
+                return cached[1], 0.0
+            t0 = time.perf_counter()
+            index = build_pair_index(vm)
+            self._pair_index = (vm, index, time.perf_counter() - t0)
+            return index, self._pair_index[2]
+
+    def _new_localizer(self, init, cov=None, *, vm: VectorMap | None = None, params=None) -> Localizer:
+        """A localizer at ``init`` (a pose, or ``"global"``). It gets a global tracker on the cached
+        pair index when there is one (or when it starts with global localization), else it builds
+        its own the first time it is lost."""
+        vm = self.map if vm is None else vm
+        params = self.params if params is None else params
+        reloc = None
+        cached = self._pair_index
+        if (isinstance(init, str) and init == "global") or (cached is not None and cached[0] is vm):
+            index, _ = self.pair_index(vm)
+            reloc = GlobalTracker(vm, index=index, segmentation=params.segmentation, estimation=params.estimation)
+        if isinstance(init, str):
+            return Localizer(vm, params, init_pose=init, relocalizer=reloc)
+        return Localizer(vm, params, init_pose=np.asarray(init, np.float64), init_cov=cov, relocalizer=reloc)
+
+    def _unprocessed(self, scan: Scan, pose, cov, reason: str = "") -> StepResult:
+        """A scan shown without steps 2-3 (no pose to match from): its points and vectors, status ``global``."""
+        sp = self.params.segmentation
+        points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
+        vectors = extract_vectors(points, sp)
+        none = Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), 0)
+        pose = np.asarray(pose, np.float64).copy()
+        cov = np.asarray(cov, np.float64).copy()
+        return StepResult(scan.t, pose, cov, pose, cov, Status.GLOBAL, points, vectors, none, np.zeros(4), None, reason)
+
     # -- replay computation ------------------------------------------------------------------------
-    def _prediction(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The prediction for scan k from the track's row k-1 (as Localizer.step makes it)."""
+    def _row_result(self, k: int) -> StepResult:
+        """Row k (computed before) shown again: re-processed from its stored prediction with the
+        current parameters. A row of these parameters keeps what the tracker decided beyond steps
+        1-3 (lost, a consensus, a relocalization: its stored pose, status and reason); a row with
+        no pose to start from (``global``) is shown as stored."""
         assert self.replay is not None
-        if k == 0:
-            mp = self.params.motion
-            cov = np.diag([mp.initial_sigma_xy_m**2, mp.initial_sigma_xy_m**2, mp.initial_sigma_theta_rad**2])
-            return np.asarray(self.replay.start_pose, np.float64), cov
-        tr = self.track
-        pose, cov = tr.pose[k - 1].copy(), tr.cov[k - 1].copy()
-        j = int(self._prev_odom[k])
-        odom_k = self.replay.scans[k].odom_pose
-        if j < 0 or odom_k is None:
-            return pose, cov
-        return predict(pose, cov, relative(self.replay.scans[j].odom_pose, odom_k), self.params.motion)
+        tr, scan = self.track, self.replay.scans[k]
+        if tr.status[k] == _GLOBAL or not pose_known(tr.pred_pose[k]):
+            return self._unprocessed(scan, tr.pose[k], tr.cov[k], str(tr.reason[k]))
+        res = process_scan(scan, self.map, self.params, tr.pred_pose[k], tr.pred_cov[k])
+        if tr.version[k] == self.version:
+            status = STATUS_NAMES[int(tr.status[k])]
+            if status != res.status.value or not np.array_equal(tr.pose[k], res.pose):
+                res = dataclasses.replace(
+                    res, pose=tr.pose[k].copy(), cov=tr.cov[k].copy(), status=Status(status), reason=str(tr.reason[k])
+                )
+        return res
+
+    def _chain_step(self, j: int) -> StepResult:
+        """Row j from the localizer kept along the replay, started anew when it is not at row j-1:
+        at the start (the replay's initial pose, or global localization), at a pose adopted from
+        global localization, after a ``global`` row (global localization from j), or else from the
+        stored prediction of row j-1 (which it re-processes first, so its odometry, motion and
+        last-scan state are those of row j-1)."""
+        assert self.replay is not None
+        replay, tr = self.replay, self.track
+        c = self._chain
+        if j in self._resets:
+            pose, cov = self._resets[j]
+            c = _Chain(self._new_localizer(pose, cov), j - 1)
+        elif c is None or c.k != j - 1:
+            if j == 0:
+                c = _Chain(self._new_localizer(replay.localizer_init), -1)
+            elif tr.version[j - 1] < 0 or tr.status[j - 1] == _GLOBAL or not pose_known(tr.pred_pose[j - 1]):
+                c = _Chain(self._new_localizer("global"), j - 1)
+            else:
+                c = _Chain(self._new_localizer(tr.pred_pose[j - 1], tr.pred_cov[j - 1]), j - 2)
+                c.loc.step(replay.scans[j - 1])
+                c.k = j - 1
+        self._chain = c
+        if c.loc.map is not self.map:
+            c.loc.set_map(self.map)
+        c.loc.set_params(self.params)
+        res = c.loc.step(replay.scans[j])
+        c.k = j
+        return res
 
     def _compute_to(self, k: int) -> Frame:
         """Show row k. A row computed before (with any parameters) is re-processed from its stored
@@ -372,8 +562,9 @@ class AppState:
         assert self.replay is not None
         tr = self.track
         if tr.version[k] >= 0:
-            res = process_scan(self.replay.scans[k], self.map, self.params, tr.pred_pose[k], tr.pred_cov[k])
-            tr.store(k, res, self.version)
+            res = self._row_result(k)
+            if tr.version[k] != self.version and res.status is not Status.GLOBAL:
+                tr.store(k, res, self.version)
             self.index = k
             return self._set_frame(k, self.replay.scans[k], res)
         j = k
@@ -384,8 +575,8 @@ class AppState:
 
     def _advance_to(self, k: int, budget_s: float | None) -> Frame:
         """Play forward from the row on screen to row k: rows not computed with the current
-        parameters are computed from the row before (prediction from odometry, then steps 1-3).
-        With ``budget_s`` the computation stops early; the frame is then the last row done."""
+        parameters are computed by the chain (:meth:`_chain_step`). With ``budget_s`` the
+        computation stops early; the frame is then the last row done."""
         assert self.replay is not None
         tr, v = self.track, self.version
         bg = self._bg_track if self.rerunning else None
@@ -394,19 +585,15 @@ class AppState:
         for j in range(self.index + 1, k + 1):
             if tr.version[j] != v and bg is not None and bg.version[j] == v:
                 tr.copy_row(bg, j)  # the re-run got there first: take its row
-            if tr.version[j] == v and j < k:
+            if tr.version[j] == v:
                 res = None
                 continue
-            if tr.version[j] == v:
-                pred, pcov = tr.pred_pose[j], tr.pred_cov[j]
-            else:
-                pred, pcov = self._prediction(j)
-            res = process_scan(self.replay.scans[j], self.map, self.params, pred, pcov)
+            res = self._chain_step(j)
             tr.store(j, res, v)
             if budget_s is not None and time.perf_counter() - t0 >= budget_s:
                 break
         if res is None:
-            res = process_scan(self.replay.scans[j], self.map, self.params, tr.pred_pose[j], tr.pred_cov[j])
+            res = self._row_result(j)
         self.index = j
         return self._set_frame(j, self.replay.scans[j], res)
 
@@ -536,7 +723,7 @@ class AppState:
             bg = Track(len(self.replay))
             self._bg_track = bg
             self.rerun_progress = 0.0
-            args = (self.replay, self.map, self.params, self.version, bg, cancel)
+            args = (self.replay, self.map, self.params, self.version, bg, cancel, dict(self._resets))
             self._bg_thread = threading.Thread(target=self._rerun, args=args, name="rerun", daemon=True)
             self._bg_thread.start()
             return self._bg_thread
@@ -559,14 +746,18 @@ class AppState:
             th.join(timeout_s)
         return not self.rerunning
 
-    def _rerun(self, replay: Replay, vm, params, version, bg: Track, cancel: threading.Event) -> None:
+    def _rerun(self, replay: Replay, vm, params, version, bg: Track, cancel: threading.Event, resets) -> None:
+        """The whole replay through one localizer (as ``vecloc localize``), started again at each
+        pose adopted from global localization."""
         t0 = time.perf_counter()
         try:
-            loc = Localizer(vm, params, init_pose=replay.start_pose)
+            loc = self._new_localizer(replay.localizer_init, vm=vm, params=params)
             n = len(replay)
             for k, scan in enumerate(replay.scans):
                 if cancel.is_set():
                     return
+                if k in resets:
+                    loc = self._new_localizer(*resets[k], vm=vm, params=params)
                 bg.store(k, loc.step(scan), version)
                 if k % 200 == 0:
                     self.rerun_progress = (k + 1) / n
@@ -580,6 +771,7 @@ class AppState:
                 return
             self.track = bg
             self._bg_track = None
+            self._chain = None  # its rows were the old track's
             self.rerun_progress = 1.0
             self.rerun_seconds = time.perf_counter() - t0
             self.track_serial += 1
@@ -622,7 +814,7 @@ class AppState:
             tr = self.track
             n = tr.n
             est = tr.pose[:n][tr.version[:n] >= 0, :2]
-            out = {"estimated": est}
+            out = {"estimated": est[np.isfinite(est).all(axis=1)]}  # no pose yet (global): no point
             if self.live is None and self.replay is not None:
                 out["odometry"] = self._odom_map[:, :2]
                 if self.replay.truth_xyt is not None:
@@ -645,6 +837,7 @@ class AppState:
             }
             if f is not None:
                 r = f.result
+                known = pose_known(r.pose)
                 st.update(
                     t_s=r.t,
                     n_vectors=r.n_scan_vectors,
@@ -653,9 +846,13 @@ class AppState:
                     reason=r.reason,
                     timings_ms={k: 1e3 * v for k, v in r.timings_s.items()},
                     pose=tuple(float(v) for v in r.pose),
-                    sigma3=tuple(3 * float(np.sqrt(max(r.cov[i, i], 0.0))) for i in range(3)),
+                    pose_known=known,
+                    sigma3=tuple(
+                        3 * math.sqrt(max(float(r.cov[i, i]), 0.0)) if np.isfinite(r.cov[i, i]) else math.nan
+                        for i in range(3)
+                    ),
                 )
-                if f.truth_xyt is not None:
+                if f.truth_xyt is not None and known:
                     e = r.pose - f.truth_xyt
                     st["error_m"] = float(np.hypot(e[0], e[1]))
                     st["error_rad"] = float(wrap_angle(e[2]))
@@ -669,7 +866,79 @@ class AppState:
                     recording=self.live.recording,
                     recorded=self.live.recorded,
                 )
+            if self.global_search is not None:
+                st["global"] = self.global_search.summary()
             return st
+
+    # -- global localization: Where am I? ----------------------------------------------------------
+    def where_am_i(self, top_k: int | None = None) -> GlobalSearch:
+        """Global localization on the scan on screen, with no prior pose
+        (:func:`vecloc.globalloc.global_localize`, the current segmentation and estimation
+        parameters); the result is kept in :attr:`global_search` until cleared or replaced."""
+        with self._lock:
+            f = self.frame
+            if f is None:
+                raise VeclocError("no scan on screen: open a source first")
+            vm, params, live = self.map, self.params, self.live is not None
+        index, index_s = self.pair_index(vm)  # outside the lock: the loop goes on meanwhile
+        t0 = time.perf_counter()
+        res = global_localize(
+            vm, f.scan, index=index, segmentation=params.segmentation, estimation=params.estimation, top_k=top_k
+        )
+        search_s = time.perf_counter() - t0
+        truth = None if f.truth_xyt is None else np.asarray(f.truth_xyt, np.float64).copy()
+        gs = GlobalSearch(res, f.index, float(f.scan.t), search_s, index_s, truth, live)
+        with self._lock:
+            if self.map is not vm:
+                raise VeclocError("the map changed during the search; search again")
+            self.global_search = gs
+            self.global_serial += 1
+        return gs
+
+    def clear_global(self) -> None:
+        """Forget the hypotheses of the last search."""
+        with self._lock:
+            self._clear_global()
+
+    def _clear_global(self) -> None:
+        if self.global_search is not None:
+            self.global_search = None
+            self.global_serial += 1
+
+    def adopt_hypothesis(self, i: int = 0) -> Frame | None:
+        """Start the localizer again at hypothesis ``i`` of the last search (0: the best).
+
+        Live: the localizer restarts there at once. Replay: from the scan the search ran on, the
+        rows are computed again from that pose (and every re-run starts again there); the scans
+        before it keep their results."""
+        with self._lock:
+            gs = self.global_search
+            if gs is None or not gs.result.hypotheses:
+                raise VeclocError("no hypothesis to adopt: press 'Where am I?' first")
+            if not 0 <= i < len(gs.result.hypotheses):
+                raise VeclocError(f"no hypothesis {i + 1} (there are {len(gs.result.hypotheses)})")
+            hyp = gs.result.hypotheses[i]
+            pose = np.asarray(hyp.pose, np.float64).copy()
+            cov = np.asarray(hyp.cov, np.float64).copy()
+            if self.live is not None:
+                if not gs.live:
+                    raise VeclocError("these hypotheses are of a replay: search again on the live scans")
+                self.reset_live(pose, cov)
+                return None
+            if self.replay is None or gs.live:
+                raise VeclocError("these hypotheses are of another source: search again")
+            k = gs.scan_index
+            self.cancel_rerun()
+            self._resets[k] = (pose, cov)
+            self._chain = None
+            self.version += 1
+            self.track.version[k:] = -1  # recomputed from the adopted pose on
+            frame = self._compute_to(k)
+            self._t_log = float(self._times[k])
+            self.track_serial += 1
+            if self.auto_rerun:
+                self.start_rerun()
+            return frame
 
     def close(self) -> None:
         self.cancel_rerun()
