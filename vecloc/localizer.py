@@ -26,10 +26,10 @@ import numba as nb
 import numpy as np
 
 from vecloc.errors import EstimationError
-from vecloc.estimation import PoseEstimate, estimate_pairs
+from vecloc.estimation import PoseEstimate, estimate_pairs, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import compose, relative, se2_exp, se2_log, wrap_angle
-from vecloc.matching import Matches, candidate_box, explained_fraction, match_at
+from vecloc.matching import Matches, candidate_box, explained_fraction, match_at, match_points
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -39,6 +39,8 @@ __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "pr
 
 #: scan points tested for the health score (a subsample: the share is what matters)
 _HEALTH_POINTS = 48
+#: scan points the point fallback pairs with the map, at most (a subsample)
+_POINT_PAIRS_MAX = 120
 #: heading hypotheses on each side of the prediction, at most
 _MAX_HEADING_STEPS = 4
 _ZERO_OFFSET = np.zeros(1)
@@ -233,6 +235,47 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
     return np.array([0.0, peak]), left
 
 
+def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerParams) -> PoseEstimate | None:
+    """Steps 2-3 with the scan's points instead of its vectors: each point paired with the nearest
+    map vector facing the sensor (a first gate grown with the predicted uncertainty, then
+    ``matching.refine_distance_m``), and the same closed form (eq. 9-29) with each point as a
+    vector of zero length. None with fewer than ``estimation.point_fallback_pairs`` pairs, or when
+    fewer than ``estimation.point_fallback_share`` of the points pair up at the end."""
+    sp, mp, ep = params.segmentation, params.matching, params.estimation
+    pts = points[:: max(1, points.shape[0] // _POINT_PAIRS_MAX)]
+    if pts.shape[0] < ep.point_fallback_pairs:
+        return None
+    k = mp.gate_sigma
+    r_med = float(np.median(np.sqrt((pts**2).sum(1))))
+    sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov_pred[:2, :2])[-1]), 0.0))
+    gate = min(
+        mp.max_distance_m + k * (sig_xy + r_med * math.sqrt(max(float(cov_pred[2, 2]), 0.0))), mp.max_distance_cap_m
+    )
+    pose = np.asarray(pose_pred, np.float64)
+    var = sp.range_sigma_m**2
+    est = None
+    for gate_m in (gate, max(mp.refine_distance_m, sp.range_sigma_m * 3.0), max(mp.refine_distance_m, 0.03)):
+        m = match_points(pts, pose, mm, cand, gate_m)
+        if len(m) < ep.point_fallback_pairs:
+            return est
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        p = pts[m.scan_index]
+        placed = np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]])
+        pcov = np.broadcast_to(np.eye(2) * var, (len(m), 2, 2)).copy()
+        w = np.full(len(m), 1.0 / sp.range_sigma_m)
+        try:
+            e = estimate_pose(pose, placed, placed, pcov, pcov, w, mm.start_xy[m.map_index], mm.end_xy[m.map_index], ep)
+        except EstimationError:
+            return est
+        if not e.ok:
+            return est
+        est, pose = e, e.pose
+    # only where the map explains most of the scan: in clutter, points of objects pair with walls
+    if len(m) < ep.point_fallback_share * pts.shape[0]:
+        return None
+    return est
+
+
 def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp: MatchingParams, ep: EstimationParams):
     """Step 2 at ``pose_h``, then step 3: the closed-form estimate, a second matching pass at the
     estimate with a tighter gate, and a last estimate without pairs whose residual is implausible.
@@ -350,6 +393,11 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
             scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health
         )
 
+    from_points = False
+    if est is None and ep.point_fallback_pairs > 0 and len(vectors) <= ep.point_fallback_max_vectors:
+        # too few vectors (pillars, far walls out of range): the scan's points against the map vectors
+        est = _points_estimate(points, pose_pred, cov_pred, mm, cand, params)
+        from_points = est is not None
     if est is None:
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
     if not est.ok:
@@ -373,7 +421,8 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     if tol < 1.0 and e_new < explained_fraction(pts, pose_pred, mm, cand, params.tracking.explain_distance_m) - tol:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "the map explains the scan worse there")
     cov = _floor_cov(cov, model)
-    return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est, health=e_new)
+    reason = f"from {est.residual_rms_m.size} scan points (too few vectors)" if from_points else ""
+    return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est, reason, health=e_new)
 
 
 @dataclass(frozen=True, eq=False)

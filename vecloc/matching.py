@@ -24,6 +24,7 @@ __all__ = [
     "candidate_box",
     "explained_fraction",
     "match_full_search",
+    "match_points",
     "match_vectors",
     "segment_distance2",
 ]
@@ -142,7 +143,21 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 @nb.njit(cache=True)
 def _match(
-    pose, s_start_r, s_end_r, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, cap_d2, out_map, out_d2
+    pose,
+    s_start_r,
+    s_end_r,
+    cand,
+    m_start,
+    m_end,
+    m_dir,
+    max_angle,
+    max_d2,
+    cov_xy,
+    var_theta,
+    k2,
+    cap_d2,
+    out_map,
+    out_d2,
 ):
     """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly.
 
@@ -323,3 +338,50 @@ def explained_fraction(points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.
         return math.nan
     hit = _explained(np.asarray(pose_xyt, np.float64), pts, cand, vm.start_xy, vm.end_xy, float(distance_m) ** 2)
     return hit / pts.shape[0]
+
+
+@nb.njit(cache=True)
+def _point_pairs(pose, pts, cand, m_start, m_end, m_dir, max_d2, out_map, out_d2):
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    for i in range(pts.shape[0]):
+        gx = pose[0] + c * pts[i, 0] - s * pts[i, 1]
+        gy = pose[1] + s * pts[i, 0] + c * pts[i, 1]
+        best = max_d2
+        arg = -1
+        for p in range(cand.shape[0]):
+            j = cand[p]
+            # the map vector must face the sensor (free space on its left)
+            if m_dir[j, 0] * (pose[1] - m_start[j, 1]) - m_dir[j, 1] * (pose[0] - m_start[j, 0]) <= 0.0:
+                continue
+            d2 = _point_seg_d2(gx, gy, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
+            if d2 < best:
+                best = d2
+                arg = j
+        out_map[i] = arg
+        out_d2[i] = best
+
+
+def match_points(points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.ndarray, max_distance_m: float) -> Matches:
+    """Each robot-frame scan point placed at ``pose_xyt`` paired with the nearest candidate map
+    vector that faces the sensor, if within ``max_distance_m`` (``scan_index`` indexes the points).
+
+    The fallback of step 2 where a scan holds too few vectors (a hall of pillars and far walls).
+    """
+    pts = np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2)
+    out_map = np.empty(pts.shape[0], np.int64)
+    out_d2 = np.empty(pts.shape[0])
+    if pts.shape[0]:
+        _point_pairs(
+            np.asarray(pose_xyt, np.float64),
+            pts,
+            cand,
+            vm.start_xy,
+            vm.end_xy,
+            vm.unit_directions,
+            float(max_distance_m) ** 2,
+            out_map,
+            out_d2,
+        )
+    ok = out_map >= 0
+    return Matches(np.flatnonzero(ok), out_map[ok], out_d2[ok], int(cand.shape[0]))

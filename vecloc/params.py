@@ -182,6 +182,27 @@ class EstimationParams(_Validated):
     gate_sigma: float = _p(
         6.0, "sigma", 0.0, 100.0, "reject when the innovation exceeds this Mahalanobis distance (0: off)", 0.1
     )
+    point_fallback_pairs: int = _p(
+        20,
+        "pairs",
+        0,
+        1000,
+        "with too few vector pairs, correct from the scan's points paired with map vectors when at least this "
+        "many pair up (0: never)",
+        1,
+    )
+    point_fallback_max_vectors: int = _p(
+        2,
+        "vectors",
+        0,
+        1000,
+        "the point fallback is for scans with hardly any line structure (pillars, far walls): at most this "
+        "many vectors (clutter makes many short vectors, and its points pair with walls)",
+        1,
+    )
+    point_fallback_share: float = _p(
+        0.6, "1", 0.0, 1.0, "and only when at least this share of the scan's points pair up with the map", 0.01
+    )
     model_sigma_xy_m: float = _p(
         0.02,
         "m",
