@@ -475,7 +475,11 @@ def _summary(res: dict) -> list[str]:
             lines.append(
                 f"{group} {name:22s} starts {r['starts']:4d}  correct {r['correct_share'] * 100:5.1f} %  "
                 f"wrong {r['wrong_share'] * 100:4.1f} %  ambiguous {c['ambiguous']:3d}  none {c['none']:3d}  "
-                f"median time to correct {r['median_time_to_correct_s'] or float('nan'):.2f} s"
+                + (
+                    ""
+                    if r["median_time_to_correct_s"] is None
+                    else f"median time to correct {r['median_time_to_correct_s']:.2f} s"
+                )
             )
     for name, t in res["search_timing"].items():
         lines.append(

@@ -63,6 +63,9 @@ class GlobalParams(_Validated):
     corridor_seeds: int = _p(
         12, "poses", 0, 1000, "more seeds from the longest scan vectors laid along map vectors (corridors; 0: off)", 1
     )
+    corridor_max_scan_pairs: int = _p(
+        10, "pairs", 0, 100000, "... only for scans with at most this many non-parallel vector pairs", 1
+    )
     corridor_min_length_m: float = _p(1.0, "m", 0.1, 50.0, "shortest scan vector laid along map vectors", 0.1)
     corridor_bin_m: float = _p(0.2, "m", 0.01, 5.0, "bin of the vote on the position along the map vector", 0.01)
     corridor_min_votes: int = _p(4, "points", 1, 1000, "fewest points that must agree on a position along it", 1)

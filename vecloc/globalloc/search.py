@@ -494,35 +494,39 @@ _OFF = 1 << 20
 
 
 @nb.njit(cache=True)
-def _bin_votes(votes, cell, cell_rad):
-    """Sum the votes per (x, y, theta) cell: rows (weight, mean x, mean y, mean theta, ix, iy, it)."""
+def _vote_keys(votes, cell, cell_rad, n_th):
+    """One int64 per vote naming its (x, y, theta) cell."""
     n = votes.shape[0]
-    n_th = int(np.ceil(2.0 * math.pi / cell_rad))
     keys = np.empty(n, np.int64)
     for k in range(n):
         ix = int(np.floor(votes[k, 0] / cell)) + _OFF
         iy = int(np.floor(votes[k, 1] / cell)) + _OFF
         it = int(np.floor((votes[k, 2] + math.pi) / cell_rad)) % n_th
         keys[k] = (ix << 42) | (iy << 21) | it
-    order = np.argsort(keys)
+    return keys
+
+
+@nb.njit(cache=True)
+def _sum_runs(votes, keys):
+    """Rows (weight, mean x, mean y, mean theta, ix, iy, it) of the runs of equal (sorted) keys."""
+    n = votes.shape[0]
     out = np.empty((n, 7))
     nb_ = 0
     k = 0
     while k < n:
-        key = keys[order[k]]
+        key = keys[k]
         sw = 0.0
         sx = 0.0
         sy = 0.0
         sc = 0.0
         ss = 0.0
-        while k < n and keys[order[k]] == key:
-            v = order[k]
-            w = votes[v, 3]
+        while k < n and keys[k] == key:
+            w = votes[k, 3]
             sw += w
-            sx += w * votes[v, 0]
-            sy += w * votes[v, 1]
-            sc += w * math.cos(votes[v, 2])
-            ss += w * math.sin(votes[v, 2])
+            sx += w * votes[k, 0]
+            sy += w * votes[k, 1]
+            sc += w * math.cos(votes[k, 2])
+            ss += w * math.sin(votes[k, 2])
             k += 1
         out[nb_, 0] = sw
         out[nb_, 1] = sx / sw
@@ -532,42 +536,15 @@ def _bin_votes(votes, cell, cell_rad):
         out[nb_, 5] = ((key >> 21) & ((1 << 21) - 1)) - _OFF
         out[nb_, 6] = key & ((1 << 21) - 1)
         nb_ += 1
-    return out[:nb_], n_th
+    return out[:nb_]
 
 
-@nb.njit(cache=True)
-def _point_distances(
-    points, pose, sensor, m_start, m_end, m_unit, origin, cell, nx, ny, cell_start, cell_items, cutoffs
-):
-    """Per scan point placed at ``pose``: distance to the nearest map segment whose free side
-    faces the sensor, or inf beyond the point's ``cutoffs``."""
-    c = math.cos(pose[2])
-    s = math.sin(pose[2])
-    sx = pose[0] + c * sensor[0] - s * sensor[1]
-    sy = pose[1] + s * sensor[0] + c * sensor[1]
-    n = points.shape[0]
-    out = np.empty(n)
-    for k in range(n):
-        cutoff = cutoffs[k]
-        cut2 = cutoff * cutoff
-        px = pose[0] + c * points[k, 0] - s * points[k, 1]
-        py = pose[1] + s * points[k, 0] + c * points[k, 1]
-        i0 = min(max(int(np.floor((px - cutoff - origin[0]) / cell)), 0), nx - 1)
-        i1 = min(max(int(np.floor((px + cutoff - origin[0]) / cell)), 0), nx - 1)
-        j0 = min(max(int(np.floor((py - cutoff - origin[1]) / cell)), 0), ny - 1)
-        j1 = min(max(int(np.floor((py + cutoff - origin[1]) / cell)), 0), ny - 1)
-        best = cut2
-        for cj in range(j0, j1 + 1):
-            for p in range(cell_start[cj * nx + i0], cell_start[cj * nx + i1 + 1]):
-                j = cell_items[p]
-                # the sensor must be on the segment's free (left) side
-                if (sx - m_start[j, 0]) * -m_unit[j, 1] + (sy - m_start[j, 1]) * m_unit[j, 0] <= 0.0:
-                    continue
-                d2 = _pt_seg_d2(px, py, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
-                if d2 < best:
-                    best = d2
-        out[k] = math.sqrt(best) if best < cut2 else np.inf
-    return out
+def _bin_votes(votes: np.ndarray, cell: float, cell_rad: float) -> tuple[np.ndarray, int]:
+    """Sum the votes per (x, y, theta) cell: rows (weight, mean x, mean y, mean theta, ix, iy, it)."""
+    n_th = int(np.ceil(2.0 * math.pi / cell_rad))
+    keys = _vote_keys(votes, cell, cell_rad, n_th)
+    order = np.argsort(keys)
+    return _sum_runs(np.ascontiguousarray(votes[order]), keys[order]), n_th
 
 
 @nb.njit(cache=True)
@@ -613,29 +590,6 @@ def _ray_hits_wall(sx, sy, ex, ey, m_start, m_end, origin, cell, nx, ny, cell_st
             t_y += t_dy
             iy += step_y
     return False
-
-
-@nb.njit(cache=True)
-def _through_walls(points, free, pose, sensor, margin, m_start, m_end, origin, cell, nx, ny, cell_start, cell_items):
-    """Per point and per free beam: whether its ray, shortened by ``margin``, crosses a map segment."""
-    c = math.cos(pose[2])
-    s = math.sin(pose[2])
-    sx = pose[0] + c * sensor[0] - s * sensor[1]
-    sy = pose[1] + s * sensor[0] + c * sensor[1]
-    n_p = points.shape[0]
-    out = np.zeros(n_p + free.shape[0], np.bool_)
-    for k in range(n_p + free.shape[0]):
-        q = points[k] if k < n_p else free[k - n_p]
-        px = pose[0] + c * q[0] - s * q[1]
-        py = pose[1] + s * q[0] + c * q[1]
-        length = math.hypot(px - sx, py - sy)
-        if length <= margin:
-            continue
-        f = (length - margin) / length
-        out[k] = _ray_hits_wall(
-            sx, sy, sx + f * (px - sx), sy + f * (py - sy), m_start, m_end, origin, cell, nx, ny, cell_start, cell_items
-        )
-    return out
 
 
 # -- refinement and score --------------------------------------------------------------------------------
@@ -709,6 +663,115 @@ class PoseScore:
     through_fraction: float  # share of points whose beams pass through a map wall
 
 
+@nb.njit(cache=True)
+def _score(
+    points,
+    ranges,
+    stride,
+    free,
+    pose,
+    sensor,
+    m_start,
+    m_end,
+    m_unit,
+    origin,
+    cell,
+    nx,
+    ny,
+    cell_start,
+    cell_items,
+    sigma0,
+    sigma_per_m,
+    explained0,
+    eps,
+    through,
+    margin,
+):
+    """Sum over every stride-th point of log(eps + (1 - eps) exp(-d^2 / 2 sigma^2)) (d: distance to
+    the nearest map segment facing the sensor), the number of points within their explained
+    distance, and (``through``) the numbers of points and of free beams beyond a map wall."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    sx = pose[0] + c * sensor[0] - s * sensor[1]
+    sy = pose[1] + s * sensor[0] + c * sensor[1]
+    ll = 0.0
+    n_expl = 0
+    n_thr = 0
+    n_used = 0
+    log_eps = math.log(eps)
+    for k in range(0, points.shape[0], stride):
+        n_used += 1
+        grow = sigma_per_m * ranges[k]
+        sigma = sigma0 + grow
+        expl = explained0 + grow
+        cutoff = max(3.0 * sigma, expl)
+        px = pose[0] + c * points[k, 0] - s * points[k, 1]
+        py = pose[1] + s * points[k, 0] + c * points[k, 1]
+        i0 = min(max(int(np.floor((px - cutoff - origin[0]) / cell)), 0), nx - 1)
+        i1 = min(max(int(np.floor((px + cutoff - origin[0]) / cell)), 0), nx - 1)
+        j0 = min(max(int(np.floor((py - cutoff - origin[1]) / cell)), 0), ny - 1)
+        j1 = min(max(int(np.floor((py + cutoff - origin[1]) / cell)), 0), ny - 1)
+        best = cutoff * cutoff
+        for cj in range(j0, j1 + 1):
+            for p in range(cell_start[cj * nx + i0], cell_start[cj * nx + i1 + 1]):
+                j = cell_items[p]
+                # the sensor must be on the segment's free (left) side
+                if (sx - m_start[j, 0]) * -m_unit[j, 1] + (sy - m_start[j, 1]) * m_unit[j, 0] <= 0.0:
+                    continue
+                d2 = _pt_seg_d2(px, py, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
+                if d2 < best:
+                    best = d2
+        if best < cutoff * cutoff:
+            ll += math.log(eps + (1.0 - eps) * math.exp(-0.5 * best / (sigma * sigma)))
+            if best <= expl * expl:
+                n_expl += 1
+        else:
+            ll += log_eps
+        if through:
+            length = math.hypot(px - sx, py - sy)
+            if length > margin:
+                f = (length - margin) / length
+                if _ray_hits_wall(
+                    sx,
+                    sy,
+                    sx + f * (px - sx),
+                    sy + f * (py - sy),
+                    m_start,
+                    m_end,
+                    origin,
+                    cell,
+                    nx,
+                    ny,
+                    cell_start,
+                    cell_items,
+                ):
+                    n_thr += 1
+    n_free_thr = 0
+    if through:
+        for k in range(0, free.shape[0], stride):
+            px = pose[0] + c * free[k, 0] - s * free[k, 1]
+            py = pose[1] + s * free[k, 0] + c * free[k, 1]
+            length = math.hypot(px - sx, py - sy)
+            if length > margin:
+                f = (length - margin) / length
+                if _ray_hits_wall(
+                    sx,
+                    sy,
+                    sx + f * (px - sx),
+                    sy + f * (py - sy),
+                    m_start,
+                    m_end,
+                    origin,
+                    cell,
+                    nx,
+                    ny,
+                    cell_start,
+                    cell_items,
+                ):
+                    n_free_thr += 1
+    return ll, n_expl, n_thr, n_free_thr, n_used
+
+
 def score_points(sd: ScanData, md: MapData, pose, *, stride: int = 1, through: bool = True) -> PoseScore:
     """Score the scan's points (and free beams) at ``pose``: see the module doc, step 4.
     ``stride`` > 1 scores every stride-th point only (the log-likelihood scaled back up);
@@ -717,17 +780,13 @@ def score_points(sd: ScanData, md: MapData, pose, *, stride: int = 1, through: b
     n_all = sd.points_xy.shape[0]
     if n_all == 0:
         return PoseScore(0.0, 0.0, 0.0)
-    pts = sd.points_xy[::stride]
-    n = pts.shape[0]
-    pose = np.asarray(pose, np.float64)
     grid = md.vm.index
-    # far points are placed less precisely (a heading error moves them by range x angle)
-    grow = gp.hit_sigma_per_m * sd.ranges_m[::stride]
-    sigma = gp.hit_sigma_m + grow
-    explained_d = gp.explained_distance_m + grow
-    d = _point_distances(
-        pts,
-        pose,
+    ll, n_expl, n_thr, n_free_thr, n = _score(
+        sd.points_xy,
+        sd.ranges_m,
+        int(stride),
+        sd.free_xy,
+        np.asarray(pose, np.float64),
         sd.sensor_xy,
         md.vm.start_xy,
         md.vm.end_xy,
@@ -738,33 +797,15 @@ def score_points(sd: ScanData, md: MapData, pose, *, stride: int = 1, through: b
         grid.n_cells_xy[1],
         grid.cell_start,
         grid.cell_items,
-        np.maximum(3.0 * sigma, explained_d),
+        gp.hit_sigma_m,
+        gp.hit_sigma_per_m,
+        gp.explained_distance_m,
+        gp.outlier_level,
+        bool(through),
+        gp.through_wall_margin_m,
     )
-    eps = gp.outlier_level
-    with np.errstate(over="ignore", invalid="ignore"):
-        ll = float(np.log(eps + (1.0 - eps) * np.exp(-0.5 * (d / sigma) ** 2)).sum())
-    share = 0.0
-    if through:
-        free = sd.free_xy[::stride]
-        hit = _through_walls(
-            pts,
-            free,
-            pose,
-            sd.sensor_xy,
-            gp.through_wall_margin_m,
-            md.vm.start_xy,
-            md.vm.end_xy,
-            grid.origin_xy,
-            grid.cell_m,
-            grid.n_cells_xy[0],
-            grid.n_cells_xy[1],
-            grid.cell_start,
-            grid.cell_items,
-        )
-        ll += math.log(gp.through_wall_level) * int(hit[:n].sum())
-        ll += math.log(gp.free_through_wall_level) * int(hit[n:].sum())
-        share = float(hit[:n].mean())
-    return PoseScore(float(gp.point_weight * ll * n_all / n), float(np.mean(d <= explained_d)), share)
+    ll += math.log(gp.through_wall_level) * n_thr + math.log(gp.free_through_wall_level) * n_free_thr
+    return PoseScore(float(gp.point_weight * ll * n_all / n), n_expl / n, n_thr / n)
 
 
 def null_log_likelihood(sd: ScanData, gp: GlobalParams) -> float:
@@ -869,7 +910,7 @@ def search(sd: ScanData, md: MapData) -> tuple[list[Candidate], SearchStats]:
     )
     t1 = time.perf_counter()
     seeds = _seeds(votes, gp)
-    if gp.corridor_seeds > 0:
+    if gp.corridor_seeds > 0 and q_alpha.shape[0] <= gp.corridor_max_scan_pairs:
         seeds = _merge_seeds(seeds, _corridor_seeds(sd, md), gp)
     t2 = time.perf_counter()
     cands = [c for c in (candidate_at(sd, md, sd_[:3], gp.refine_distance_m, sd_[3]) for sd_ in seeds) if c]
