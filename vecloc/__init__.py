@@ -13,6 +13,7 @@ from vecloc.errors import (
     ScanError,
     VeclocError,
 )
+from vecloc.globalloc import GlobalParams, GlobalResult, GlobalStatus, GlobalTracker, global_localize
 from vecloc.logs import LogStats, open_log, read_scans, scans_with_odometry
 from vecloc.params import (
     EstimationParams,
@@ -33,6 +34,10 @@ __all__ = [
     "DeviceError",
     "EstimationError",
     "EstimationParams",
+    "GlobalParams",
+    "GlobalResult",
+    "GlobalStatus",
+    "GlobalTracker",
     "LocalizerParams",
     "LogError",
     "LogStats",
@@ -49,6 +54,7 @@ __all__ = [
     "VeclocError",
     "VectorMap",
     "field_specs",
+    "global_localize",
     "load_map",
     "load_params",
     "open_log",
