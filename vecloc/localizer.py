@@ -257,7 +257,7 @@ def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerPar
     for gate_m in (gate, max(mp.refine_distance_m, sp.range_sigma_m * 3.0), max(mp.refine_distance_m, 0.03)):
         m = match_points(pts, pose, mm, cand, gate_m)
         if len(m) < ep.point_fallback_pairs:
-            return est
+            return None
         c, s = math.cos(pose[2]), math.sin(pose[2])
         p = pts[m.scan_index]
         placed = np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]])
@@ -266,9 +266,9 @@ def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerPar
         try:
             e = estimate_pose(pose, placed, placed, pcov, pcov, w, mm.start_xy[m.map_index], mm.end_xy[m.map_index], ep)
         except EstimationError:
-            return est
+            return None
         if not e.ok:
-            return est
+            return None
         est, pose = e, e.pose
     # only where the map explains most of the scan: in clutter, points of objects pair with walls
     if len(m) < ep.point_fallback_share * pts.shape[0]:

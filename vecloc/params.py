@@ -192,7 +192,7 @@ class EstimationParams(_Validated):
         1,
     )
     point_fallback_max_vectors: int = _p(
-        2,
+        4,
         "vectors",
         0,
         1000,
