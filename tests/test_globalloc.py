@@ -263,6 +263,9 @@ def test_parameters_are_validated_not_clamped():
     with pytest.raises(ParameterError, match="max_pairs_per_vector"):
         GlobalParams(max_pairs_per_vector=2.5)
     assert dataclasses.replace(GlobalParams(), found_log_ratio=12.0).found_log_ratio == 12.0
+    # a runner-up dropped below the margin must not let a smaller margin pass as found
+    with pytest.raises(ParameterError, match="prune_log_ratio"):
+        GlobalParams(found_log_ratio=30.0, prune_log_ratio=20.0)
 
 
 # -- real logs ------------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from vecloc.errors import ParameterError
 from vecloc.params import _p, _Validated
 
 __all__ = ["GlobalParams"]
@@ -121,7 +122,7 @@ class GlobalParams(_Validated):
         "nats",
         0.0,
         1000.0,
-        "found when the best beats the runner-up (and the min_explained bar) by this log-likelihood",
+        "found when the best beats the runner-up and the reference by this log-likelihood",
         0.1,
     )
     max_hypotheses: int = _p(20, "hypotheses", 1, 1000, "hypotheses kept and reported", 1)
@@ -133,7 +134,9 @@ class GlobalParams(_Validated):
     max_new_per_scan: int = _p(
         5, "hypotheses", 0, 1000, "new hypotheses a scan may add (the best not already followed)", 1
     )
-    prune_log_ratio: float = _p(25.0, "nats", 1.0, 1000.0, "hypotheses this far below the best are dropped", 0.5)
+    prune_log_ratio: float = _p(
+        25.0, "nats", 1.0, 1000.0, "hypotheses this far below the best are dropped (at least found_log_ratio)", 0.5
+    )
     novelty_distance_m: float = _p(
         0.5, "m", 0.01, 100.0, "a scan adds full evidence once the robot moved this far since the previous one", 0.05
     )
@@ -147,3 +150,12 @@ class GlobalParams(_Validated):
     # -- covariance of a hypothesis ------------------------------------------------------------------
     sigma_floor_xy_m: float = _p(0.02, "m", 0.0, 1.0, "floor added to a hypothesis' position std-dev", 0.005)
     sigma_floor_theta_rad: float = _p(0.005, "rad", 0.0, 0.5, "floor added to a hypothesis' heading std-dev", 0.001)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.prune_log_ratio < self.found_log_ratio:
+            # a runner-up dropped below the margin would let a weaker margin pass as found
+            raise ParameterError(
+                f"GlobalParams.prune_log_ratio ({self.prune_log_ratio}) must be at least found_log_ratio "
+                f"({self.found_log_ratio})"
+            )
