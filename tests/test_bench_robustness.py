@@ -106,17 +106,21 @@ def test_targets_pass_and_fail_per_run():
 def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
     """The bench's plumbing: with the truth as the estimate every figure is exact."""
 
-    def perfect(run):
-        n = len(run.scans)
+    def perfect(run, budget_s=math.inf):
+        n = len(run.scans) if budget_s > 1 else len(run.scans) // 2  # a tiny budget: stops half way
         return {
-            "pose": run.truth_xyt.copy(),
+            "pose": run.truth_xyt[:n].copy(),
             "cov": np.tile(np.eye(3) * 1e-6, (n, 1, 1)),
             "status": ["ok"] * n,
             "step_s": np.full(n, 1e-4),
+            "scans": n,
         }
 
     monkeypatch.setattr(robustness, "_localize", perfect)
-    recs = run_group(Group("corridor", 1, 0.15, ("odom", "kidnap"), noises=(0.05, 0.2), max_scans=1800))
+    done = run_group(Group("corridor", 1, 0.15, ("odom", "kidnap"), noises=(0.05, 0.2), max_scans=1800))
+    recs = done["runs"]
+    assert done["world"] == "corridor-1-15" and done["simulate_s"] > 0
+    assert done["localize_s"] == pytest.approx(sum(r["scans"] for r in recs) * 1e-4)
     assert [r["id"] for r in recs] == ["corridor-1-15/odom5", "corridor-1-15/odom20", "corridor-1-15/kidnap"]
     for r in recs:
         assert r["mean_position_error_m"] == r["max_position_error_m"] == 0.0
@@ -130,6 +134,20 @@ def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
     res = {(t["suite"], t["target"]): t["pass"] for t in check_targets(recs)}
     assert all(v for (s, _), v in res.items() if s == "odom")
     assert not res[("kidnap", "lost_1s")] and res[("kidnap", "recovered_3s")]
+    # out of time: scored on the scans it did, and failing every target
+    (late,) = run_group(Group("corridor", 1, 0.15, ("odom",), noises=(0.1,), max_scans=400, budget_s=0.5))["runs"]
+    assert late["timed_out"] == {"after_scans": 200, "of": 400, "budget_s": 0.5} and late["scans"] == 200
+    assert not any(t["pass"] for t in check_targets([late]))
+
+
+def test_localizer_budget_stops_the_run():
+    from vecloc.sim.simulate import SimConfig, simulate_run
+    from vecloc.sim.worlds import clean_world
+
+    run = simulate_run(clean_world(), SimConfig(seed=1), max_scans=30)
+    assert robustness._localize(run)["scans"] == 30
+    est = robustness._localize(run, budget_s=0.0)
+    assert est["scans"] == 1 and est["pose"].shape == (1, 3) and len(est["status"]) == 1
 
 
 def test_command_writes_results_and_report(tmp_path, capsys):

@@ -73,6 +73,8 @@ LOST_M = 0.5
 #: after a kidnapping the pose is back when the error stays under this [m]
 RECOVERED_M = 0.3
 QUICK_MAX_SCANS = 2500
+#: a run stops once its localizer steps have taken this long in all (it then fails every target) [s]
+RUN_BUDGET_S = 60.0
 
 
 # -- metrics (pure) ----------------------------------------------------------------------------------
@@ -202,13 +204,14 @@ TARGETS = (
 
 
 def check_targets(runs: Sequence[dict]) -> list[dict]:
-    """Pass or fail of every target over the runs of its suite (a run that crashed fails all)."""
+    """Pass or fail of every target over the runs of its suite (a run that crashed or ran out of
+    time fails all)."""
     out = []
     for tg in TARGETS:
         mine = [r for r in runs if r["suite"] == tg.suite]
         if not mine:
             continue
-        failed = [r["id"] for r in mine if "error" in r or not tg.check(r)]
+        failed = [r["id"] for r in mine if "error" in r or "timed_out" in r or not tg.check(r)]
         out.append(
             {
                 "suite": tg.suite,
@@ -236,6 +239,7 @@ class Group:
     noises: tuple[float, ...] = NOISES
     max_scans: int | None = None
     cache_dir: str | None = None
+    budget_s: float = math.inf
 
     @property
     def world_name(self) -> str:
@@ -249,7 +253,13 @@ class Group:
 
 
 def groups(
-    *, quick: bool, suites: Sequence[str], worlds: Sequence[str] = (), max_scans: int | None = None, cache_dir=None
+    *,
+    quick: bool,
+    suites: Sequence[str],
+    worlds: Sequence[str] = (),
+    max_scans: int | None = None,
+    cache_dir=None,
+    budget_s: float = RUN_BUDGET_S,
 ) -> list[Group]:
     """The suite's groups, the most expensive first; ``worlds`` keeps only ``KIND`` or ``KIND-SEED``
     names (all when empty)."""
@@ -264,7 +274,7 @@ def groups(
             for seed in seeds:
                 if worlds and kind not in worlds and f"{kind}-{seed}" not in worlds:
                     continue
-                out.append(Group(kind, seed, ratio, tuple(suites), noises, limit, cache_dir))
+                out.append(Group(kind, seed, ratio, tuple(suites), noises, limit, cache_dir, budget_s))
     return out
 
 
@@ -311,8 +321,9 @@ def _world(kind: str, seed: int, ratio: float, cache_dir: str | None):
     return world
 
 
-def _localize(run) -> dict:
-    """The localizer (default parameters, started at the true start pose) over a run."""
+def _localize(run, budget_s: float = math.inf) -> dict:
+    """The localizer (default parameters, started at the true start pose) over a run; stops after
+    the scan at which its steps have taken ``budget_s`` in all."""
     from vecloc.localizer import Localizer
 
     loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
@@ -320,16 +331,21 @@ def _localize(run) -> dict:
     pose, cov, step = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty(n)
     status = []
     clock = time.perf_counter
-    for k, scan in enumerate(run.scans):
+    spent = 0.0
+    k = 0
+    for k, scan in enumerate(run.scans, 1):
         t0 = clock()
         r = loc.step(scan)
-        step[k] = clock() - t0
-        pose[k], cov[k] = r.pose, r.cov
+        step[k - 1] = clock() - t0
+        spent += step[k - 1]
+        pose[k - 1], cov[k - 1] = r.pose, r.cov
         status.append(str(r.status))
-    return {"pose": pose, "cov": cov, "status": status, "step_s": step}
+        if spent > budget_s:
+            break
+    return {"pose": pose[:k], "cov": cov[:k], "status": status, "step_s": step[:k], "scans": k}
 
 
-def _record(g: Group, suite: str, run, world, **extra) -> dict:
+def _record(g: Group, suite: str, run, world, sim_s: float, **extra) -> dict:
     """A run's description and its metrics (or the error the localizer raised)."""
     cfg = run.config
     rec = {
@@ -345,42 +361,55 @@ def _record(g: Group, suite: str, run, world, **extra) -> dict:
         "scan_rate_hz": round(1.0 / cfg.scan_period_s, 2),
         "speed_mps": cfg.speed_mps,
         "duration_s": float(run.times_s[-1] - run.times_s[0]),
+        "simulate_s": sim_s,
         **extra,
     }
     try:
-        est = _localize(run)
+        est = _localize(run, g.budget_s)
     except Exception as err:  # a crashing localizer fails the run, not the bench
         rec["error"] = f"{type(err).__name__}: {err}"
         return rec
-    rec |= run_metrics(run.truth_xyt, est["pose"], est["cov"], est["status"], est["step_s"])
+    k = est["scans"]
+    rec["localize_s"] = float(est["step_s"].sum())
+    if k < len(run.scans):
+        rec["timed_out"] = {"after_scans": k, "of": len(run.scans), "budget_s": g.budget_s}
+    truth, times = run.truth_xyt[:k], run.times_s[:k]
+    rec |= run_metrics(truth, est["pose"], est["cov"], est["status"], est["step_s"])
     if "kidnap_events" in extra:
-        pos_err = np.hypot(*(est["pose"][:, :2] - run.truth_xyt[:, :2]).T)
-        events = extra["kidnap_events"]
+        pos_err = np.hypot(*(est["pose"][:, :2] - truth[:, :2]).T)
+        events = [ev for ev in extra["kidnap_events"] if ev["index_lift"] < k]
         ks = []
         for i, ev in enumerate(events):
             t_end = events[i + 1]["t_lift_s"] if i + 1 < len(events) else math.inf
             before = {"error_at_lift_m": float(pos_err[ev["index_lift"]])}
-            ks.append(ev | before | kidnap_metrics(run.times_s, pos_err, est["status"], ev["t_put_down_s"], t_end))
+            ks.append(ev | before | kidnap_metrics(times, pos_err, est["status"], ev["t_put_down_s"], t_end))
         rec["kidnaps"] = ks
         del rec["kidnap_events"]
     return rec
 
 
-def run_group(g: Group) -> list[dict]:
-    """Every run of one world for the group's suites."""
+def run_group(g: Group) -> dict:
+    """Every run of one world for the group's suites: ``runs`` (records), and the time taken to
+    generate the world (``world_s``) and to simulate its runs (``simulate_s``)."""
     from vecloc.sim.kidnap import kidnap, random_kidnaps, without_odometry
     from vecloc.sim.procedural import suite_config
     from vecloc.sim.simulate import simulate_run, with_odometry_noise
 
+    clock = time.perf_counter
+    t0 = clock()
     world = _world(g.kind, g.seed, g.ratio, g.cache_dir)
+    timing = {"world": world.name, "world_s": clock() - t0, "simulate_s": 0.0}
     out = []
     if "odom" in g.suites or "kidnap" in g.suites:
+        t0 = clock()
         cfg = suite_config(speed_mps=ODOM_SPEED_MPS, scan_period_s=ODOM_PERIOD_S, odom_noise_frac=0.1, seed=g.sim_seed)
         base = simulate_run(world, cfg, max_scans=g.max_scans)
+        sim_s = clock() - t0  # shared by the odom and kidnap runs
+        timing["simulate_s"] += sim_s
         if "odom" in g.suites:
             for noise in g.noises:
                 run = with_odometry_noise(base, noise)
-                out.append(_record(g, "odom", run, world, odom_noise=noise))
+                out.append(_record(g, "odom", run, world, sim_s, odom_noise=noise))
                 out[-1]["id"] = f"{world.name}/odom{round(noise * 100)}"
         if "kidnap" in g.suites:
             run = with_odometry_noise(base, KIDNAP_NOISE)
@@ -396,15 +425,19 @@ def run_group(g: Group) -> list[dict]:
                 }
                 for k in kr.kidnaps
             ]
-            out.append(_record(g, "kidnap", kr.run, world, odom_noise=KIDNAP_NOISE, kidnap_events=evs))
+            out.append(_record(g, "kidnap", kr.run, world, sim_s, odom_noise=KIDNAP_NOISE, kidnap_events=evs))
             out[-1]["id"] = f"{world.name}/kidnap"
     if "bare" in g.suites:
         for hz, speed in BARE_MODES:
+            t0 = clock()
             cfg = suite_config(speed_mps=speed, scan_period_s=1.0 / hz, seed=g.sim_seed + 1)
             run = without_odometry(simulate_run(world, cfg, max_scans=g.max_scans))
-            out.append(_record(g, "bare", run, world, odom_noise=None))
+            sim_s = clock() - t0
+            timing["simulate_s"] += sim_s
+            out.append(_record(g, "bare", run, world, sim_s, odom_noise=None))
             out[-1]["id"] = f"{world.name}/bare{hz:g}Hz"
-    return out
+    timing["localize_s"] = float(sum(r.get("localize_s", 0.0) for r in out))
+    return timing | {"runs": out}
 
 
 # -- report --------------------------------------------------------------------------------------------
@@ -416,6 +449,9 @@ def _fails(r: dict) -> str:
     if "error" in r:
         return "crashed: " + r["error"]
     bad = [t.key for t in TARGETS if t.suite == r["suite"] and not t.check(r)]
+    if "timed_out" in r:
+        to = r["timed_out"]
+        bad.insert(0, f"all (out of time after {to['after_scans']} of {to['of']} scans)")
     return ", ".join(bad) if bad else "pass"
 
 
@@ -480,7 +516,10 @@ def report_md(res: dict) -> str:
         "",
         f"`{res['command']}`. Machine: {m['cpu']} ({m['cores']} cores, Python {m['python']}, numpy {m['numpy']}); "
         f"load average at the start {m['load_average_1_5_15min']} on a shared machine; {res['workers']} worker "
-        f"process(es). Commit {res['commit']}. Wall time {res['wall_time_s']:.0f} s.",
+        f"process(es). Commit {res['commit']}. Wall time {res['wall_time_s']:.0f} s; in the workers: world generation "
+        f"{res['cpu_s']['world_s']:.0f} s, simulation {res['cpu_s']['simulate_s']:.0f} s, localizer "
+        f"{res['cpu_s']['localize_s']:.0f} s. A run stops after {res['run_budget_s']:.0f} s of localizer time "
+        "(and fails every target).",
         "",
         "Worlds from `vecloc.sim.procedural` (office, corridor, hall, open plan; seeds "
         f"{', '.join(str(s) for s in res['seeds'])}), each at 15 % and 70 % obstacle ratio; LMS200 at 0.5 deg, 8 m, "
@@ -516,7 +555,8 @@ def default_cache_dir() -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    """``args``: out, quick, workers, suite, force, and optionally worlds, max_scans, no_cache, cache_dir."""
+    """``args``: out, quick, workers, suite, force, and optionally worlds, max_scans, run_budget_s,
+    no_cache, cache_dir."""
     t_start = time.perf_counter()
     out = Path(args.out)
     targets = (out / "results.json", out / "report.md")
@@ -533,24 +573,41 @@ def main(args: argparse.Namespace) -> int:
     suites = SUITES if args.suite == "all" else (args.suite,)
     cache = None if getattr(args, "no_cache", False) else str(getattr(args, "cache_dir", None) or default_cache_dir())
     worlds = tuple(getattr(args, "worlds", None) or ())
+    budget = float(getattr(args, "run_budget_s", None) or RUN_BUDGET_S)
+    if not budget > 0:
+        raise VeclocError(f"--run-budget must be positive, not {budget:g}")
     jobs = groups(
-        quick=args.quick, suites=suites, worlds=worlds, max_scans=getattr(args, "max_scans", None), cache_dir=cache
+        quick=args.quick,
+        suites=suites,
+        worlds=worlds,
+        max_scans=getattr(args, "max_scans", None),
+        cache_dir=cache,
+        budget_s=budget,
     )
     if not jobs:
         raise VeclocError(f"no world matches {', '.join(worlds)}")
     from vecloc.progress import progress
 
     machine = machine_info()
-    runs: list[dict] = []
+    done: list[dict] = []
     label = f"robustness ({len(jobs)} worlds)"
     if workers == 1:
         for g in progress(jobs, label=label):
-            runs += run_group(g)
+            done.append(run_group(g))
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers)
+        try:
             futures = [pool.submit(run_group, g) for g in jobs]
             for fut in progress(as_completed(futures), total=len(futures), label=label):
-                runs += fut.result()
+                done.append(fut.result())
+        except BaseException:  # interrupted or failed: stop the workers too, not only this process
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+    runs = [r for d in done for r in d["runs"]]
+    timing = {k: float(sum(d[k] for d in done)) for k in ("world_s", "simulate_s", "localize_s")}
     order = {s: i for i, s in enumerate(SUITES)}
     runs.sort(key=lambda r: (order[r["suite"]], r["kind"], r["seed"], r["target_ratio"], r["id"]))
     res: dict = {
@@ -564,6 +621,8 @@ def main(args: argparse.Namespace) -> int:
         "seeds": sorted({g.seed for g in jobs}),
         "noises": list(jobs[0].noises),
         "max_scans": jobs[0].max_scans,
+        "run_budget_s": budget,
+        "cpu_s": timing,
         "targets": check_targets(runs),
         "runs": runs,
     }
@@ -578,7 +637,17 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _print_summary(res: dict) -> None:
-    print(f"robustness ({res['mode']}): {len(res['runs'])} runs in {res['wall_time_s']:.0f} s, commit {res['commit']}")
+    cpu = res["cpu_s"]
+    print(
+        f"robustness ({res['mode']}): {len(res['runs'])} runs in {res['wall_time_s']:.0f} s, commit {res['commit']}; "
+        f"in the workers: worlds {cpu['world_s']:.0f} s, simulation {cpu['simulate_s']:.0f} s, "
+        f"localizer {cpu['localize_s']:.0f} s"
+    )
+    out_of_time = [r["id"] for r in res["runs"] if "timed_out" in r]
+    if out_of_time:
+        print(
+            f"  {len(out_of_time)} runs stopped after {res['run_budget_s']:.0f} s of localizer time: {', '.join(out_of_time)}"
+        )
     for suite in SUITES:
         runs = [r for r in res["runs"] if r["suite"] == suite]
         if runs:

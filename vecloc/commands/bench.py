@@ -49,6 +49,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     rob.add_argument("--worlds", nargs="+", metavar="KIND[-SEED]", help="only these worlds, e.g. corridor office-3")
     rob.add_argument("--max-scans", type=int, default=None, help="cut every run to this many scans")
     rob.add_argument(
+        "--run-budget",
+        dest="run_budget_s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="stop a run after S seconds of localizer time; it fails every target (default 60)",
+    )
+    rob.add_argument(
         "--no-cache", action="store_true", help="generate the worlds afresh (default: kept in ~/.cache/vecloc/worlds)"
     )
     rob.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
