@@ -87,7 +87,33 @@ def _interrupted(err: BaseException) -> bool:
     return False
 
 
+def _forget_unhandled_interrupt() -> None:
+    """CPython marks a KeyboardInterrupt that left code run through ``PyRun_String`` (as some C
+    extensions run Python while imported) and, under ``python -m``, ends the process by SIGINT at
+    exit whatever the program did with it; running an empty string the same way clears the mark."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.pythonapi.PyRun_SimpleString(b"")
+
+
 def main(argv: list[str] | None = None) -> int:
+    # SIGTERM ends a command like Ctrl-C: outputs in progress are removed, finished ones stay. The
+    # handler comes first, so that a SIGTERM while the commands are imported is one line too.
+    global _terminated
+    _terminated = False
+    previous = None
+    with contextlib.suppress(ValueError):  # not in the main thread (tests): leave it alone
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _run(argv)
+    finally:
+        if previous is not None:
+            with contextlib.suppress(ValueError, KeyboardInterrupt):
+                signal.signal(signal.SIGTERM, previous)
+
+
+def _command(argv: list[str] | None) -> int:
     parser = _Parser(
         prog="vecloc",
         description="Map-based localization of mobile robots with 2D laser range finders by vector matching.",
@@ -99,26 +125,16 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"
     )
-    # SIGTERM ends a command like Ctrl-C: outputs in progress are removed, finished ones stay
-    global _terminated
-    _terminated = False
-    previous = None
-    with contextlib.suppress(ValueError):  # not in the main thread (tests): leave it alone
-        previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
-        return _run(args)
-    finally:
-        if previous is not None:
-            with contextlib.suppress(ValueError, KeyboardInterrupt):
-                signal.signal(signal.SIGTERM, previous)
+    return int(args.func(args) or 0)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(argv: list[str] | None) -> int:
     try:
-        return int(args.func(args) or 0)
+        return _command(argv)
     except BaseException as err:
         # first: whatever an interrupt caused (a SystemError from compiled code, a wrapped error) is one
         if _terminated or _interrupted(err):
+            _forget_unhandled_interrupt()
             print("vecloc: interrupted", file=sys.stderr)
             return 130
         if isinstance(err, VeclocError):
@@ -136,4 +152,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # ``python -m vecloc.cli``: run the imported module, the one the commands see (one signal state)
+    from vecloc.cli import main as _main
+
+    sys.exit(_main())
