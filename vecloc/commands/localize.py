@@ -31,8 +31,10 @@ log = logging.getLogger("vecloc")
 #: a run in which fewer scans than this share got a correction (status ok / singular) ends with a
 #: diagnosis of the likely cause (and fails with --strict)
 MIN_CORRECTED_SHARE = 0.5
-#: the map's extent over the scans' reach beyond which (or below whose inverse) its units look wrong
-UNITS_RATIO = 100.0
+#: in such a run, the map's units look wrong when it is more than this many times larger than the
+#: scans' reach (a drawing in mm read as metres), or smaller than this share of it (metres read as mm)
+UNITS_TOO_LARGE = 100.0
+UNITS_TOO_SMALL = 0.25
 CORRECTED = ("ok", "singular")
 
 CSV_HEADER = [
@@ -147,14 +149,16 @@ class RunSummary:
         self.no_vectors += r.n_scan_vectors == 0
 
 
-def _layers_left_out(vm: VectorMap) -> list[str]:
-    """DXF layers that hold entities but were not chosen for the map."""
+def _layers_left_out(vm: VectorMap) -> dict[str, int]:
+    """DXF layers that hold entities but were not chosen for the map: name -> number of entities."""
     layers = (vm.meta.get("dxf") or {}).get("layers") or {}
-    return [
-        name
-        for name, info in sorted(layers.items())
-        if isinstance(info, Mapping) and not info.get("chosen", True) and sum((info.get("entities") or {}).values())
-    ]
+    out = {}
+    for name, info in sorted(layers.items()):
+        if isinstance(info, Mapping) and not info.get("chosen", True):
+            n = sum(int(v) for v in (info.get("entities") or {}).values())
+            if n:
+                out[str(name)] = n
+    return out
 
 
 def diagnose_run(
@@ -167,7 +171,7 @@ def diagnose_run(
     start: str = "odometry",
     start_pose: Sequence[float] | None = None,
     map_vectors: int = 0,
-    layers_left_out: Iterable[str] = (),
+    layers_left_out: Mapping[str, int] | None = None,
     dxf: bool = False,
 ) -> str | None:
     """One line naming the likely cause of a run in which most scans got no correction, or None.
@@ -175,66 +179,69 @@ def diagnose_run(
     ``counts``: scans per status; ``first_corrected``: index of the first scan with status ok or
     singular (None: none); ``map_extent_m``: the larger side of the map's bounding box;
     ``scan_reach_m``: the typical farthest return of a scan (median over scans); ``start``: where
-    the start pose came from (``option``, ``odometry`` or ``global``). Causes are named in the
-    order of their evidence: units (map extent vs scan reach), scans without vectors, the layers
-    (when the map holds fewer vectors than the layers left out hold entities), the start pose.
+    the start pose came from (``option``, ``odometry`` or ``global``); ``layers_left_out``: DXF
+    layers with entities that are not in the map (name -> entities).
+
+    The causes, by the strength of their evidence: the map's units (its extent against the scans'
+    reach: a wrong unit is a factor of 25 to 1000), scans without line segments, then the layers
+    (first when the layers left out hold at least half as many entities as the map has vectors, or
+    are named as walls) and the start pose (when the first scans got no correction), else the
+    tracking (corrected at first, not later).
     """
     n = sum(counts.values())
     corrected = sum(counts.get(k, 0) for k in CORRECTED)
     if n == 0 or corrected >= MIN_CORRECTED_SHARE * n:
         return None
     causes: list[str] = []
-    units_hint = "give the drawing units with --units" if dxf else "check the JSON map's 'units'"
     ratio = map_extent_m / scan_reach_m if scan_reach_m > 0 and math.isfinite(scan_reach_m) else math.nan
-    if ratio > UNITS_RATIO or ratio < 1.0 / UNITS_RATIO:
-        big = ratio > 1.0
+    if ratio > UNITS_TOO_LARGE or ratio < UNITS_TOO_SMALL:
+        hint = "give the drawing units with --units" if dxf else "check the JSON map's 'units'"
+        how = f"{ratio:.0f} times larger than" if ratio > 1 else f"{1 / ratio:.0f} times smaller than"
         causes.append(
-            f"the map's units: it is {map_extent_m:.4g} m across but the scans reach {scan_reach_m:.3g} m "
-            f"(the map looks about {ratio if big else 1.0 / ratio:.0f} times too {'large' if big else 'small'}; "
-            f"{units_hint})"
+            f"the map's units: the map is {map_extent_m:.4g} m across, {how} the scans' reach of {scan_reach_m:.3g} m "
+            f"({hint})"
         )
     if no_vectors_share > 0.5:
         causes.append(
             f"the scans: {no_vectors_share:.0%} of them gave no line segment (see the segmentation parameters)"
         )
-    left_out = list(layers_left_out)
+    left_out = dict(layers_left_out or {})
+    names = sorted(left_out, key=lambda k: -left_out[k])
     layer_cause = (
-        f"the layers: {', '.join(left_out[:4])}{' ...' if len(left_out) > 4 else ''} left out of the map "
-        f"({map_vectors} vectors); add them with --layers if they hold walls"
-        if left_out
-        else ""
+        f"the layers: {', '.join(names[:4])}{' ...' if len(names) > 4 else ''} ({sum(left_out.values())} entities) "
+        f"left out of the map ({map_vectors} vectors); add them with --layers if they hold walls"
     )
-    late = first_corrected is None or first_corrected > max(20, n // 10)
-    if late:
+    layers_first = bool(left_out) and (
+        sum(left_out.values()) >= map_vectors / 2 or any("wall" in k.lower() for k in left_out)
+    )
+    judged = not causes  # with a map in the wrong units or scans without segments, nothing else can be judged
+    if layers_first:
+        causes.append(layer_cause)
+    if judged and (first_corrected is None or first_corrected > max(20, n // 10)):
+        pose = [f"{v:.3g}" for v in start_pose] if start_pose is not None else []
         if start == "global":
-            start_cause = (
+            causes.append(
                 "the map: global localization found no pose (is this the map of this log?)"
                 if first_corrected is None
                 else f"the start: global localization found the pose only at scan {first_corrected + 1}"
             )
+        elif start == "option":
+            causes.append(
+                f"the start pose: --init {','.join(pose)} puts the robot where the map does not fit its scans "
+                "(X,Y in metres, THETA in radians; or --init global)"
+            )
         else:
-            pose = [f"{v:.3g}" for v in start_pose] if start_pose is not None else []
-            if start == "option":
-                start_cause = (
-                    f"the start pose: --init {','.join(pose)} puts the robot where the map does not fit its scans "
-                    "(X,Y in metres, THETA in radians; or --init global)"
-                )
-            else:
-                start_cause = (
-                    f"the start pose: the first odometry pose ({', '.join(pose)}) is not a pose in the map "
-                    "(give --init X,Y,THETA or --init global)"
-                )
-        if left_out and map_vectors < 10:
-            causes += [layer_cause, start_cause]
-        else:
-            causes += [start_cause] + ([layer_cause] if left_out else [])
-    else:
+            causes.append(
+                f"the start pose: the first odometry pose ({', '.join(pose)}) is not a pose in the map "
+                "(give --init X,Y,THETA or --init global)"
+            )
+    elif judged:
         causes.append(
             f"the tracking: the map fitted the scans from scan {first_corrected + 1}, most later ones not "
             "(the robot left the map, or the scene differs from it)"
         )
-        if left_out:
-            causes.append(layer_cause)
+    if judged and left_out and not layers_first:
+        causes.append(layer_cause)
     shares = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()) if k not in CORRECTED)
     return (
         f"only {corrected} of {n} scans ({corrected / n:.0%}) were corrected by the map ({shares}); "
