@@ -235,7 +235,7 @@ def diagnose_run(
                 f"the start pose: the first odometry pose ({', '.join(pose)}) is not a pose in the map "
                 "(give --init X,Y,THETA or --init global)"
             )
-    elif judged:
+    elif judged and first_corrected is not None:
         causes.append(
             f"the tracking: the map fitted the scans from scan {first_corrected + 1}, most later ones not "
             "(the robot left the map, or the scene differs from it)"
