@@ -223,7 +223,7 @@ def export_replay(
         "scans": n,
         "frames": n_frames,
         "every": every,
-        "duration_s": round(float(scans[-1].t) - t0, 3),
+        "duration_s": round(last_t - t0, 3),
         "ground_truth": replay.truth_xyt is not None,
         "init": "global" if replay.init_global else [round(float(v), 6) for v in replay.start_pose],
         "exported": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -357,7 +357,7 @@ def export_from_args(args) -> int:
     else:
         if not args.map_path:
             raise OutputError("--map is needed with --log")
-        replay = sources.load_replay(args.log_path, init_pose=args.init_pose)
+        replay = sources.load_replay(args.log_path, init_pose=args.init_pose, stream=True)  # never held
     if args.map_path:
         p = Path(args.map_path)
         vm = load_map(p, **({"layers": layers} if layers and p.suffix.lower() == ".dxf" else {}))

@@ -31,6 +31,7 @@ __all__ = [
     "CORRIDOR_PATH_XY",
     "LatestSlot",
     "LiveSource",
+    "LogScans",
     "Replay",
     "SourceError",
     "builtin_trial",
@@ -122,19 +123,71 @@ def odometry_in_map(scans: list[Scan], start_pose) -> np.ndarray:
     return out
 
 
-def load_replay(path: str | Path, *, init_pose=None) -> Replay:
+class LogScans:
+    """The scans of a log, read from the file each time they are iterated, never held: an export
+    of a long log reads it twice (here to count, then to localize) in the memory of one scan.
+
+    Offers what a one-way consumer needs: ``len``, iteration, ``[0]``, ``[-1]`` and ``[:n]``.
+    """
+
+    def __init__(self, path: str | Path, *, _known: tuple[int, Scan, Scan | None, str] | None = None) -> None:
+        from vecloc.logs import ScanStream
+
+        self.path = Path(path)
+        if _known is None:
+            n, first, last = 0, None, None
+            with ScanStream(self.path) as stream:
+                for scan in stream:
+                    first = first or scan
+                    last = scan
+                    n += 1
+                summary = stream.stats.summary()
+            assert first is not None  # a log without scans raised LogError
+            _known = (n, first, last, summary)
+        self._n, self._first, self._last, self.summary = _known
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[Scan]:
+        from vecloc.logs import ScanStream
+
+        with ScanStream(self.path) as stream:
+            yield from itertools.islice(stream, self._n)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice) and i.start in (None, 0) and i.step in (None, 1):
+            n = self._n if i.stop is None else max(0, min(self._n, i.stop))
+            if n == 0:
+                return []
+            return LogScans(self.path, _known=(n, self._first, self._last if n == self._n else None, self.summary))
+        if i == 0:
+            return self._first
+        if i == -1 and self._last is not None:
+            return self._last
+        raise TypeError("the scans of a streamed log are read in order: only [0], [-1] and [:n]")
+
+
+def load_replay(path: str | Path, *, init_pose=None, stream: bool = False) -> Replay:
     """A replay of any log vecloc reads (CARMEN, ROS bag, LMS200 capture, a dashboard recording).
 
     ``init_pose``: (x, y, theta), None (the first odometry pose) or ``"global"`` (no start pose:
-    global localization finds it)."""
-    from vecloc.logs import read_scans
+    global localization finds it). ``stream``: the scans are a :class:`LogScans` (read in order,
+    never held: for an export), not a list."""
+    if stream:
+        streamed = LogScans(path)
+        scans: list[Scan] | LogScans = streamed
+        summary = streamed.summary
+    else:
+        from vecloc.logs import read_scans
 
-    scans, stats = read_scans(path)
+        scans, stats = read_scans(path)
+        summary = stats.summary()
     if isinstance(init_pose, str):
         if init_pose != "global":
             raise SourceError(f"initial pose must be x,y,theta or 'global', got {init_pose!r}")
-        return Replay(Path(path).name, scans, None, None, None, stats.summary(), init_global=True)
-    return Replay(Path(path).name, scans, None, init_pose, None, stats.summary())
+        return Replay(Path(path).name, scans, None, None, None, summary, init_global=True)  # type: ignore[arg-type]
+    return Replay(Path(path).name, scans, None, init_pose, None, summary)  # type: ignore[arg-type]
 
 
 def _corridor_world(speed_mps: float):

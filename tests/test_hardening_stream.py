@@ -204,3 +204,33 @@ def test_rosbags_multi_line_errors_are_one_line(tmp_path: Path, capsys) -> None:
     rc = main(["localize", "--map", str(map_json), "--log", str(folder), "--out", str(tmp_path / "o.csv")])
     out = capsys.readouterr().err
     assert rc == 1 and out.count("\n") == 1 and out.startswith("vecloc: error: cannot read bag")
+
+
+# -- export of a log: streamed -----------------------------------------------------------------------
+def test_an_export_of_a_log_streams_it_and_equals_the_held_one(tmp_path: Path) -> None:
+    import json
+
+    from app.export import export_replay
+    from app.sources import LogScans, load_replay
+    from vecloc.vmap import VectorMap
+
+    log = tmp_path / "run.clf"
+    _write_log(log, 60)
+    streamed = load_replay(log, stream=True)
+    held = load_replay(log)
+    assert isinstance(streamed.scans, LogScans) and isinstance(held.scans, list)
+    assert len(streamed) == len(held) == 60 and streamed.summary == held.summary
+    assert streamed.start_pose == held.start_pose and streamed.duration_s == pytest.approx(held.duration_s)
+    part = streamed.scans[:25]
+    assert len(part) == 25 and [s.t for s in part] == [s.t for s in held.scans[:25]]
+    assert [s.t for s in streamed.scans] == [s.t for s in streamed.scans]  # read again from the file
+    with pytest.raises(TypeError, match="read in order"):
+        streamed.scans[5]
+    box = VectorMap.from_segments([[-3, -3, 3, -3], [3, -3, 3, 3], [3, 3, -3, 3], [-3, 3, -3, -3]])
+    a = export_replay(held, box, None, tmp_path / "held.html", every=4, max_scans=50)
+    b = export_replay(streamed, box, None, tmp_path / "streamed.html", every=4, max_scans=50)
+    assert (a.n_scans, a.n_frames) == (b.n_scans, b.n_frames) == (50, 14)
+    assert a.duration_s == b.duration_s == pytest.approx(4.9)
+    meta_a, meta_b = (json.loads(r.meta_path.read_text()) for r in (a, b))
+    for key in ("scans", "frames", "every", "duration_s", "init", "summary"):
+        assert meta_a[key] == meta_b[key]
