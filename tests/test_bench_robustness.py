@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -148,6 +149,17 @@ def test_localizer_budget_stops_the_run():
     assert robustness._localize(run)["scans"] == 30
     est = robustness._localize(run, budget_s=0.0)
     assert est["scans"] == 1 and est["pose"].shape == (1, 3) and len(est["status"]) == 1
+
+
+def test_time_limit_cuts_a_long_step_short():
+    t0 = time.perf_counter()
+    with pytest.raises(robustness._OutOfTime), robustness._time_limit(0.05):
+        while time.perf_counter() - t0 < 5.0:
+            pass
+    assert time.perf_counter() - t0 < 1.0
+    with robustness._time_limit(0.05):  # disarmed when the block ends in time
+        pass
+    time.sleep(0.1)
 
 
 def test_command_writes_results_and_report(tmp_path, capsys):

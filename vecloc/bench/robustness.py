@@ -21,18 +21,22 @@ process, on a machine shared with other work). Per kidnapping: the time until th
 status and until the error is under 0.3 m for good (up to the next kidnapping or the end).
 
 ``--quick`` runs seed 0 of every kind at both ratios, 10 % odometry noise and runs cut to 2,500
-scans (the bare ones are shorter anyway). Worlds are cached on disk (a few hundred kB each,
+scans (the bare ones are shorter anyway). A run whose localizer steps take more than 60 s in all
+(10 s with ``--quick``; ``--run-budget``) is stopped, scored on the scans it did and failed. Worlds are cached on disk (a few hundred kB each,
 keyed by the generator's source), runs are not.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -75,6 +79,7 @@ RECOVERED_M = 0.3
 QUICK_MAX_SCANS = 2500
 #: a run stops once its localizer steps have taken this long in all (it then fails every target) [s]
 RUN_BUDGET_S = 60.0
+QUICK_RUN_BUDGET_S = 10.0
 
 
 # -- metrics (pure) ----------------------------------------------------------------------------------
@@ -321,27 +326,57 @@ def _world(kind: str, seed: int, ratio: float, cache_dir: str | None):
     return world
 
 
+class _OutOfTime(Exception):
+    """The run's localizer time budget is spent (raised by the interval timer)."""
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: float):
+    """Raise :class:`_OutOfTime` in this thread after ``seconds`` of wall time, even inside a
+    long step; a no-op off the main thread or where there is no interval timer."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable or not 0 < seconds < math.inf:
+        yield
+        return
+
+    def expire(signum, frame):
+        raise _OutOfTime
+
+    old = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+
+
 def _localize(run, budget_s: float = math.inf) -> dict:
-    """The localizer (default parameters, started at the true start pose) over a run; stops after
-    the scan at which its steps have taken ``budget_s`` in all."""
+    """The localizer (default parameters, started at the true start pose) over a run; stops when
+    its steps have taken ``budget_s`` in all (a step cut short is not scored)."""
     from vecloc.localizer import Localizer
 
     loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
     n = len(run.scans)
     pose, cov, step = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty(n)
-    status = []
+    status: list[str] = []
     clock = time.perf_counter
     spent = 0.0
     k = 0
-    for k, scan in enumerate(run.scans, 1):
-        t0 = clock()
-        r = loc.step(scan)
-        step[k - 1] = clock() - t0
-        spent += step[k - 1]
-        pose[k - 1], cov[k - 1] = r.pose, r.cov
-        status.append(str(r.status))
-        if spent > budget_s:
-            break
+    try:
+        with _time_limit(budget_s):
+            for scan in run.scans:
+                t0 = clock()
+                r = loc.step(scan)
+                step[k] = clock() - t0
+                pose[k], cov[k] = r.pose, r.cov
+                status.append(str(r.status))
+                spent += step[k]
+                k += 1
+                if spent > budget_s:
+                    break
+    except _OutOfTime:
+        pass
     return {"pose": pose[:k], "cov": cov[:k], "status": status, "step_s": step[:k], "scans": k}
 
 
@@ -573,7 +608,7 @@ def main(args: argparse.Namespace) -> int:
     suites = SUITES if args.suite == "all" else (args.suite,)
     cache = None if getattr(args, "no_cache", False) else str(getattr(args, "cache_dir", None) or default_cache_dir())
     worlds = tuple(getattr(args, "worlds", None) or ())
-    budget = float(getattr(args, "run_budget_s", None) or RUN_BUDGET_S)
+    budget = float(getattr(args, "run_budget_s", None) or (QUICK_RUN_BUDGET_S if args.quick else RUN_BUDGET_S))
     if not budget > 0:
         raise VeclocError(f"--run-budget must be positive, not {budget:g}")
     jobs = groups(

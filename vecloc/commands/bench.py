@@ -52,9 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--run-budget",
         dest="run_budget_s",
         type=float,
-        default=60.0,
+        default=None,
         metavar="S",
-        help="stop a run after S seconds of localizer time; it fails every target (default 60)",
+        help="stop a run after S seconds of localizer time; it fails every target (default 60, 10 with --quick)",
     )
     rob.add_argument(
         "--no-cache", action="store_true", help="generate the worlds afresh (default: kept in ~/.cache/vecloc/worlds)"
