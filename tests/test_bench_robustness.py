@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from vecloc.bench import robustness
+from vecloc.bench.machine import machine_info
 from vecloc.bench.robustness import Group, check_targets, kidnap_metrics, run_group, run_metrics
 from vecloc.cli import main
 
@@ -108,7 +109,7 @@ def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
     """The bench's plumbing: with the truth as the estimate every figure is exact."""
 
     def perfect(run, budget_s=math.inf):
-        n = len(run.scans) if budget_s > 1 else len(run.scans) // 2  # a tiny budget: stops half way
+        n = len(run.scans) if budget_s > 1 else len(run.scans) // 2 if budget_s > 0.1 else 0  # out of time
         return {
             "pose": run.truth_xyt[:n].copy(),
             "cov": np.tile(np.eye(3) * 1e-6, (n, 1, 1)),
@@ -139,6 +140,15 @@ def test_run_group_scores_a_perfect_localizer_perfectly(monkeypatch):
     (late,) = run_group(Group("corridor", 1, 0.15, ("odom",), noises=(0.1,), max_scans=400, budget_s=0.5))["runs"]
     assert late["timed_out"] == {"after_scans": 200, "of": 400, "budget_s": 0.5} and late["scans"] == 200
     assert not any(t["pass"] for t in check_targets([late]))
+    # out of time before its first scan: no figures, failed, and the report still renders
+    (none,) = run_group(Group("corridor", 1, 0.15, ("kidnap",), max_scans=1800, budget_s=0.01))["runs"]
+    assert none["scans"] == 0 and "mean_position_error_m" not in none
+    assert not any(t["pass"] for t in check_targets([none]))
+    res = {"machine": machine_info(), "command": "x", "workers": 1, "commit": "c", "wall_time_s": 1.0, "seeds": [1]}
+    res |= {"noises": [0.1], "max_scans": 1800, "cpu_s": {"world_s": 0, "simulate_s": 0, "localize_s": 0}}
+    res |= {"run_budget_s": 0.01, "targets": check_targets([none, late]), "runs": [late, none]}
+    md = robustness.report_md(res)
+    assert "out of time before its first scan" in md and "out of time after 200 of 400 scans" in md
 
 
 def test_localizer_budget_stops_the_run():
