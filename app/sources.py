@@ -241,38 +241,58 @@ def builtin_trial(name: str = "corridor", *, speed_mps: float = 0.3, max_scans: 
 
 # -- live ------------------------------------------------------------------------------------------
 class LatestSlot:
-    """A one-place mailbox: :meth:`put` replaces an untaken item (a dropped frame), :meth:`take` waits."""
+    """A one-place mailbox: :meth:`put` replaces an untaken item (a dropped frame), :meth:`take` waits.
+
+    :meth:`hold_next` keeps the next item put until it is taken, whatever arrives after it (which
+    then goes to the one place as usual): the first scan of a connection is the one the initial
+    pose belongs to, so it is never dropped for a newer one.
+    """
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._item = None
         self._has = False
+        self._held = None
+        self._has_held = False
+        self._hold_armed = False
         self.put_count = 0
         self.taken = 0
         self.dropped = 0
 
+    def hold_next(self) -> None:
+        """Keep the next item put until it is taken (a newer one does not replace it)."""
+        with self._cond:
+            self._hold_armed = True
+
     def put(self, item) -> None:
         with self._cond:
-            if self._has:
-                self.dropped += 1
-            self._item, self._has = item, True
             self.put_count += 1
+            if self._hold_armed:
+                self._held, self._has_held, self._hold_armed = item, True, False
+            else:
+                if self._has:
+                    self.dropped += 1
+                self._item, self._has = item, True
             self._cond.notify()
 
     def take(self, timeout_s: float | None = 0.0):
-        """The newest item, or None if none arrives within ``timeout_s`` (0: do not wait)."""
+        """The held item if there is one, else the newest, or None if none arrives within
+        ``timeout_s`` (0: do not wait)."""
         with self._cond:
-            if not self._has and timeout_s:
+            if not (self._has or self._has_held) and timeout_s:
                 self._cond.wait(timeout_s)
-            if not self._has:
+            if self._has_held:
+                item, self._held, self._has_held = self._held, None, False
+            elif self._has:
+                item, self._item, self._has = self._item, None, False
+            else:
                 return None
-            item, self._item, self._has = self._item, None, False
             self.taken += 1
             return item
 
     @property
     def backlog(self) -> int:
-        return int(self._has)
+        return int(self._has) + int(self._has_held)
 
 
 class LiveSource:

@@ -390,6 +390,9 @@ class AppState:
             self.frame = None
             self.playing = True
             self.track_serial += 1
+            # the initial pose is the sensor's pose at the first scan from now on: that one is never
+            # dropped for a newer one, however late the loop takes it (scans before now are)
+            source.slot.hold_next()
             if not source.started:
                 source.start()
 
