@@ -492,8 +492,7 @@ class Localizer:
         self._last_accept_t: float | None = None
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
-        self._motion: tuple[float, tuple[float, float, float]] | None = None  # (dt, increment) last motion
-        self._motion_now: tuple[float, tuple[float, float, float]] | None = None
+        self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
         self.searching = False  # no pose yet: global localization is gathering evidence
         self._reloc_running = False
@@ -521,7 +520,7 @@ class Localizer:
         self._last_accept_t = None
         self._typical_explained = math.nan
         self._prev_vectors = None
-        self._motion = self._motion_now = None
+        self._twists.clear()
 
     def start_global(self) -> None:
         """Forget the pose: the next scans go to global localization until one hypothesis wins
@@ -553,12 +552,12 @@ class Localizer:
             return self.pose.copy(), self.cov.copy(), np.zeros((3, 3))
         dt = min(max(t - self._last_t, 0.0), mp.no_odom_horizon_s)
         delta = (0.0, 0.0, 0.0)
-        if self._motion is not None and 0.0 < self._motion[0] <= mp.no_odom_horizon_s:
-            # the last motion estimate (scan-to-scan), not the last correction: a map correction
-            # moves the pose, the robot did not move that way
-            h = dt / self._motion[0]
-            tw = se2_log(self._motion[1])
-            delta = se2_exp((tw[0] * h, tw[1] * h, tw[2] * h))
+        recent = [tw for tk, tw in self._twists if self._last_t - tk <= mp.no_odom_velocity_window_s]
+        if recent:
+            # the median body-frame velocity of the last scans: one map correction (a jump of the
+            # pose, not a motion of the robot) does not set the speed
+            tw = np.median(np.asarray(recent), axis=0)
+            delta = se2_exp((tw[0] * dt, tw[1] * dt, tw[2] * dt))
         pose, cov = predict(self.pose, self.cov, delta, mp)
         _, q = predict(self.pose, np.zeros((3, 3)), delta, mp)
         # the velocity itself is uncertain: the noise grows with time, moving or not
@@ -638,8 +637,6 @@ class Localizer:
             # no odometry (a bare scanner, or a cable that came loose): the motion from the scans
             pose_cv, cov_prev, q_cv = self._predict_constant_velocity(scan.t)
             pose, q = self._motion_from_scans(scan, pose_cv, q_cv)
-            if self._last_t is not None:
-                self._motion_now = (float(scan.t) - self._last_t, relative(self.pose, pose))
             return pose, cov_prev + q
         if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
@@ -650,6 +647,7 @@ class Localizer:
         when lost, look for the pose with global localization."""
         if self.searching:
             return self._step_global(scan)
+        prev_pose, prev_t = (None if self.pose is None else self.pose.copy()), self._last_t
         pose_pred, cov_pred = self.predict_for(scan)
         res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
         res = self._confirm(res)
@@ -661,7 +659,10 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
-        self._motion, self._motion_now = self._motion_now, None
+        if scan.odom_pose is None and prev_pose is not None and prev_t is not None and scan.t > prev_t:
+            if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
+                inc = se2_log(relative(prev_pose, res.pose))
+                self._twists.append((float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t)))
         if self._odom_now is not None:
             self._last_odom = self._odom_now
         return res

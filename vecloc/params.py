@@ -257,6 +257,9 @@ class MotionParams(_Validated):
     no_odom_horizon_s: float = _p(
         1.0, "s", 0.0, 10.0, "without odometry: longest gap the velocity is extrapolated over", 0.1
     )
+    no_odom_velocity_window_s: float = _p(
+        0.5, "s", 0.0, 10.0, "without odometry: the velocity is the median over the estimates of this long", 0.05
+    )
     scan_match_sigma_xy_m: float = _p(
         0.005,
         "m",
