@@ -300,3 +300,18 @@ def test_init_global_on_the_command_line():
     assert _pose("1,2,-0.5") == (1.0, 2.0, -0.5)
     with pytest.raises(Exception, match="or 'global'"):
         _pose("somewhere")
+
+
+def test_the_first_scan_after_connecting_is_held_for_the_initial_pose():
+    """The initial pose is the sensor's at the first scan after connecting: a busy consumer still
+    gets that one first, then the newest (the ones between are dropped as stale)."""
+    from app.sources import LatestSlot
+
+    slot = LatestSlot()
+    slot.put("before")  # arrived before the connection: replaced as usual
+    slot.hold_next()
+    for item in ("first", "a", "b", "newest"):
+        slot.put(item)
+    assert slot.backlog == 2
+    assert [slot.take(), slot.take(), slot.take()] == ["first", "newest", None]
+    assert (slot.put_count, slot.taken, slot.dropped) == (5, 2, 3)
