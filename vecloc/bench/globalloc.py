@@ -150,6 +150,12 @@ def _estimation():
     return EstimationParams()
 
 
+def _pose_error(pose, truth) -> tuple[float, float]:
+    """(position error [m], heading error [deg])."""
+    e = np.asarray(pose, np.float64) - np.asarray(truth, np.float64)
+    return math.hypot(e[0], e[1]), math.degrees(abs(math.remainder(e[2], 2 * math.pi)))
+
+
 def _effort(scans: list[Scan], a: int, b: int) -> float:
     """Distance [m] plus half the turn [rad] of the odometry from scan a to scan b."""
     total = 0.0
@@ -212,15 +218,18 @@ def run_starts(trial: Trial, params: GlobalParams, index=None, *, horizon_s: flo
             status = res.status
             if res.status is GlobalStatus.FOUND:
                 assert res.best is not None
-                # judged where the truth is exact: the hypothesis carried back to the start scan
+                # judged where the truth is exact (the start scan: the hypothesis carried back to it)
+                # and at the scan of the decision (exact on a keyframe, else interpolated); a
+                # hypothesis is wrong when it is off at both (a place mistaken for another is)
                 origin = tracker.start_poses[0] if tracker.start_poses else None
-                e = (origin if origin is not None else res.best.pose) - trial.truth_at(s if origin is not None else k)
-                e_m = math.hypot(e[0], e[1])
-                e_rad = abs(math.remainder(e[2], 2 * math.pi))
-                outcome = "correct" if e_m <= MAX_ERROR_M and e_rad <= MAX_ERROR_RAD else "wrong"
-                when, err = scan.t - t0, (e_m, math.degrees(e_rad))
-                now = res.best.pose - trial.truth_at(k)
-                err_now = (math.hypot(now[0], now[1]), math.degrees(abs(math.remainder(now[2], 2 * math.pi))))
+                err = _pose_error(origin, trial.truth_at(s)) if origin is not None else None
+                err_now = _pose_error(res.best.pose, trial.truth_at(k))
+                good = any(
+                    e is not None and e[0] <= MAX_ERROR_M and e[1] <= math.degrees(MAX_ERROR_RAD)
+                    for e in (err, err_now)
+                )
+                outcome = "correct" if good else "wrong"
+                when = scan.t - t0
                 break
             prev = scan
             k += trial.update_every
@@ -241,7 +250,7 @@ def run_starts(trial: Trial, params: GlobalParams, index=None, *, horizon_s: flo
     n = len(rows)
     counts = {o: sum(r["outcome"] == o for r in rows) for o in ("correct", "wrong", "ambiguous", "none")}
     found_t = [r["time_to_found_s"] for r in rows if r["outcome"] == "correct"]
-    errs = np.array([r["error_m_deg"] for r in rows if r["outcome"] == "correct"]).reshape(-1, 2)
+    errs = np.array([r["error_at_decision_m_deg"] for r in rows if r["outcome"] == "correct"]).reshape(-1, 2)
     return {
         "name": trial.name,
         "map_vectors": len(trial.map),

@@ -109,16 +109,16 @@ class GlobalParams(_Validated):
     )
     cluster_angle_rad: float = _p(0.09, "rad", 0.001, 1.0, "heading difference under which hypotheses merge", 0.005)
     min_explained: float = _p(
-        0.6, "1", 0.0, 1.0, "share of the scans' points a hypothesis must explain (mean over its scans) to count", 0.01
+        0.25, "1", 0.0, 1.0, "share of the scans' points a hypothesis must explain (mean over its scans) to count", 0.01
     )
     reference_explained: float = _p(
-        0.4, "1", 0.0, 1.0, "the reference the best must beat: a pose explaining this share of every scan", 0.01
+        0.25, "1", 0.0, 1.0, "the reference the best must beat: a pose explaining this share of every scan", 0.01
     )
     max_through_fraction: float = _p(
         0.25, "1", 0.0, 1.0, "share of scan points beyond a map wall above which a hypothesis is not reported", 0.01
     )
     found_log_ratio: float = _p(
-        25.0,
+        30.0,
         "nats",
         0.0,
         1000.0,
@@ -135,7 +135,7 @@ class GlobalParams(_Validated):
         5, "hypotheses", 0, 1000, "new hypotheses a scan may add (the best not already followed)", 1
     )
     prune_log_ratio: float = _p(
-        25.0, "nats", 1.0, 1000.0, "hypotheses this far below the best are dropped (at least found_log_ratio)", 0.5
+        30.0, "nats", 1.0, 1000.0, "hypotheses this far below the best are dropped (at least found_log_ratio)", 0.5
     )
     novelty_distance_m: float = _p(
         0.5, "m", 0.01, 100.0, "a scan adds full evidence once the robot moved this far since the previous one", 0.05

@@ -2,25 +2,29 @@
 
 1. **Pairs.** The scan's vectors of at least ``min_vector_length_m`` form pairs (non-parallel,
    near each other), each in the index's canonical order (:mod:`vecloc.globalloc.index`).
-2. **Votes.** Each scan pair is looked up among the map pairs of the same angle
-   (``angle_tol_rad``); a map pair whose vectors contain the scan vectors (their extents along
-   the lines from the crossing, within ``extent_tol_m``) gives a pose: the heading from the
-   directions, the position from the crossings. Poses vote into cells of ``vote_cell_m`` x
-   ``vote_cell_rad``, weighted by the scan vectors' lengths.
-3. **Refinement.** The ``max_seeds`` best-voted cells (one per neighbourhood) are refined with the
-   core's own matching (:func:`vecloc.matching.match_at`) and closed-form estimate
-   (:func:`vecloc.estimation.estimate_pairs`), with gates from ``refine_distance_m`` down to
-   ``final_distance_m``.
+2. **Votes.** Each scan pair is looked up among the map pairs of the same angle (``angle_tol_rad``
+   plus ``angle_tol_sigma`` std-devs of the two directions); a map pair whose vectors contain the
+   scan vectors (their extents along the lines from the crossing, within ``extent_tol_m``) gives
+   a pose: the heading from the directions, the position from the crossings. Poses vote into
+   cells of ``vote_cell_m`` x ``vote_cell_rad``, weighted by the scan vectors' lengths. A scan with
+   few pairs (a corridor) also lays its longest vectors along map vectors, the position along
+   them voted by its other points (:func:`_corridor_votes`).
+3. **Refinement.** The ``max_seeds`` best-voted cells (one per neighbourhood) and the corridor
+   seeds are refined with the core's own matching (:func:`vecloc.matching.match_at`) and
+   closed-form estimate (:func:`vecloc.estimation.estimate_pairs`), with gates from
+   ``refine_distance_m`` down to ``final_distance_m``; a singular result slides along its
+   parallel vectors to where the points fit best.
 4. **Score.** A refined pose is scored by how much of the scan the map explains: each scan point's
    distance d to the nearest map segment that faces the sensor, through the likelihood
    ``log(eps + (1 - eps) exp(-d^2 / 2 sigma^2))`` per point (eps = ``outlier_level``, sigma =
-   ``hit_sigma_m``), summed and multiplied by ``point_weight`` (neighbouring points are not
-   independent evidence). ``explained_fraction`` is the share of points within
-   ``explained_distance_m``.
-5. **Decision.** Near-identical poses merge; the best hypothesis is *found* when its
-   log-likelihood beats the runner-up's, and that of a reference that explains exactly
-   ``min_explained`` of the points, by ``found_log_ratio``; otherwise the place is *ambiguous*
-   (several hypotheses explain the scan) or there is *none*.
+   ``hit_sigma_m`` growing with the range), times ``through_wall_level`` for a point whose beam
+   passes through a map wall (``free_through_wall_level`` for a beam without return), summed and
+   multiplied by ``point_weight`` (neighbouring points are not independent evidence).
+   ``explained_fraction`` is the share of points within ``explained_distance_m``.
+5. **Decision.** Near-identical poses merge; the best hypothesis is *found* when it explains
+   ``min_explained``, is not singular, and its log-likelihood beats the runner-up's and that of a
+   reference explaining ``reference_explained`` of the points by ``found_log_ratio``; otherwise
+   the place is *ambiguous* (some hypothesis explains the scan, not clearly) or there is *none*.
 """
 
 from __future__ import annotations
@@ -60,9 +64,11 @@ class Hypothesis:
 
     ``score``: its posterior probability among the reported hypotheses and a "none of these"
     reference (they sum to at most 1). ``log_likelihood``: the evidence accumulated over
-    ``n_scans`` scans [nats]. ``explained_fraction``: share of the last scan's points within
-    ``explained_distance_m`` of a map segment facing the sensor. ``n_matches``: matched vectors
-    of the last refinement. ``singular``: all of them parallel (position along them unknown).
+    ``n_scans`` scans [nats]. ``explained_fraction``: share of the scans' points within
+    ``explained_distance_m`` of a map segment facing the sensor, ``through_fraction``: share whose
+    beams pass through a map wall (both means over its scans). ``n_matches``: matched vectors of
+    the last refinement. ``singular``: all of them parallel (the position along them comes from
+    the scan's points only).
     """
 
     pose: np.ndarray  # (3,) x [m], y [m], theta [rad]
