@@ -117,8 +117,9 @@ def test_in_the_room_the_dashboard_follows_the_path_within_2_cm(run):
 
 @pytest.mark.xfail(
     reason="issue 17 open: in corridor C1 the core's tracking without odometry falls behind the sensor "
-    "(measured on 3 runs: mean 56-125 mm, max 0.16-0.39 m over 26 s of scans; the same core on every scan "
-    "of such a run, as vecloc localize does it: mean 61 mm, max 0.18 m); the room alone: mean under 2 mm",
+    "(measured on 4 runs: mean 43-125 mm, max 0.13-0.39 m over 26 s of scans, 43 mm / 0.13 m with the core of "
+    "7fa16c3; the core on every scan of such a run, as vecloc localize does it: mean 61 mm, max 0.18 m); "
+    "the room alone: mean under 2 mm",
     strict=False,  # the corridor error varies from run to run with the scans the dashboard drops
 )
 def test_the_whole_route_is_followed_within_2_cm(run):
