@@ -76,7 +76,7 @@ def test_paths_keep_clear_of_map_and_obstacles(worlds, runs):
         driven = runs[key].truth_xyt[:, :2]
         assert _dist_to_segments(driven, w.map.segments).min() >= MAP_CLEARANCE_M - 1e-9, key
         assert _dist_to_segments(driven, w.obstacles_xy).min() >= MIN_CLEARANCE_M, key
-        assert 35.0 <= w.path_length_m <= 130.0, key
+        assert 30.0 <= w.path_length_m <= 100.0, key
 
 
 def test_obstacle_ratio_near_target(worlds, runs):

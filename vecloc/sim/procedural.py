@@ -239,8 +239,8 @@ def _visit(plan: _Plan, room: _Room, axis: str, face: float, side: int) -> tuple
 
 # -- the kinds ----------------------------------------------------------------------------------------
 def _office(rng: np.random.Generator) -> _Plan:
-    w1, l1 = _r(rng, 1.8, 2.4, 0.1), _r(rng, 22.0, 32.0, 0.5)
-    w2, l2 = _r(rng, 1.8, 2.4, 0.1), _r(rng, 8.0, 13.0, 0.5)
+    w1, l1 = _r(rng, 1.8, 2.4, 0.1), _r(rng, 15.0, 22.0, 0.5)
+    w2, l2 = _r(rng, 1.8, 2.4, 0.1), _r(rng, 6.5, 10.0, 0.5)
     ds, dn, de, dw = (_r(rng, 3.5, 5.0, 0.1) for _ in range(4))
     t = WALL_M
     plan = _Plan(-1.0, -w1 / 2 - t - ds - 1.0, l1 + t + de + 1.0, w1 / 2 + l2 + 1.0)
@@ -264,7 +264,7 @@ def _office(rng: np.random.Generator) -> _Plan:
 
 
 def _corridor(rng: np.random.Generator) -> _Plan:
-    length, w, lb = _r(rng, 30.0, 80.0, 1.0), _r(rng, 1.6, 2.2, 0.1), _r(rng, 5.0, 9.0, 0.5)
+    length, w, lb = _r(rng, 30.0, 80.0, 1.0), _r(rng, 1.6, 2.2, 0.1), _r(rng, 4.0, 6.0, 0.5)
     t = WALL_M
     plan = _Plan(-1.0, -w / 2 - t - 4.0, length + 1.0, w / 2 + lb + 4.0)
     plan.rect(0.0, -w / 2, length, w / 2)
@@ -285,7 +285,7 @@ def _corridor(rng: np.random.Generator) -> _Plan:
             _door(plan, "x", x, _r(rng, 1.5, 3.0, 0.1), face, side * _r(rng, 0.3, 0.6))
         x += _r(rng, 8.0, 20.0, 0.5)
     xb = length - w / 2
-    plan.path = [(1.0, 0.0), (xb, 0.0), (xb, w / 2 + lb - 0.9), (xb, 0.0), (xb - 6.0, 0.0)]
+    plan.path = [(1.0, 0.0), (xb, 0.0), (xb, w / 2 + lb - 0.9), (xb, w / 2 + 0.3)]
     return plan
 
 
@@ -394,7 +394,7 @@ def _hall(rng: np.random.Generator) -> _Plan:
             else:
                 plan.rect(cx - size / 2, cy - size / 2, cx + size / 2, cy + size / 2, free=False)
     start = (int(rng.integers(ni + 1)), 0)
-    plan.path = _lattice_walk(rng, plan, lambda i, j: (i * px, j * py), ni, nj, start, _r(rng, 40.0, 55.0, 1.0), 0.9)
+    plan.path = _lattice_walk(rng, plan, lambda i, j: (i * px, j * py), ni, nj, start, _r(rng, 30.0, 40.0, 1.0), 0.9)
     return plan
 
 
@@ -429,7 +429,7 @@ def _openplan(rng: np.random.Generator) -> _Plan:
     room.door = i * px
     xd, yd = _visit(plan, room, "x", box[3], 1)
     walk = _lattice_walk(
-        rng, plan, lambda a, b: (a * px, b * py), ni, nj, (i, nj), _r(rng, 40.0, 55.0, 1.0), aisle / 2 - 0.1
+        rng, plan, lambda a, b: (a * px, b * py), ni, nj, (i, nj), _r(rng, 30.0, 40.0, 1.0), aisle / 2 - 0.1
     )
     plan.path = [(xd, yd), *walk]
     return plan
