@@ -318,7 +318,7 @@ class TrackingParams(_Validated):
         0.01,
     )
     lost_max_explained: float = _p(
-        0.25,
+        0.6,
         "1",
         0.0,
         1.0,
@@ -341,7 +341,7 @@ class TrackingParams(_Validated):
         0.2, "1", 0.0, 1.0, "and at least this much more of the scan (a share of its points)", 0.01
     )
     relocalize_confirm: int = _p(
-        3, "searches", 1, 100, "consecutive global searches that must agree on the winner before it is taken", 1
+        2, "searches", 1, 100, "consecutive global searches that must agree on the winner before it is taken", 1
     )
     relocalize_agree_m: float = _p(
         0.5, "m", 0.01, 10.0, "how close consecutive winners must be (after the motion between them)", 0.01

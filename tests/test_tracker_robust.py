@@ -1,0 +1,170 @@
+"""The tracker around the three steps: honest covariance, consensus, lost and relocalization,
+tracking without odometry, global start, and the real logs (issues 11, 12 and 17)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vecloc.cli import main
+from vecloc.localizer import Localizer, Status
+from vecloc.params import LocalizerParams
+from vecloc.sim.kidnap import kidnap, without_odometry
+from vecloc.sim.simulate import SimConfig, simulate_run
+from vecloc.sim.worlds import clean_world, cluttered_world
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+
+
+@pytest.fixture(scope="module")
+def clean_run():
+    return simulate_run(clean_world(), SimConfig(seed=3), max_scans=1500)
+
+
+def _errors(run, results):
+    pose = np.array([r.pose for r in results])
+    return np.hypot(*(pose[:, :2] - run.truth_xyt[: len(results), :2]).T)
+
+
+def test_the_covariance_is_never_below_the_model_error(clean_run):
+    p = LocalizerParams()
+    loc = Localizer(clean_run.map, p, init_pose=clean_run.truth_xyt[0])
+    res = [loc.step(s) for s in clean_run.scans[:400]]
+    sig = np.array([np.sqrt(np.diag(r.cov)) for r in res if r.status in (Status.OK, Status.SINGULAR)])
+    assert sig[:, :2].min() >= p.estimation.model_sigma_xy_m * 0.999
+    assert sig[:, 2].min() >= p.estimation.model_sigma_theta_rad * 0.999
+    # and the error stays well inside it on a clean world
+    assert _errors(clean_run, res).mean() < 0.01
+
+
+@pytest.mark.parametrize(("side_m", "turn_deg", "within"), [(0.15, 0.0, 20), (0.0, 8.0, 5)])
+def test_a_wrong_prediction_is_overridden_by_the_scans(clean_run, side_m, turn_deg, within):
+    """Odometry that jumps sideways (a slip) or turns (a turn in place that slipped): the scans win."""
+    scans = list(clean_run.scans[:300])
+    jump = 150
+    for k in range(jump, len(scans)):
+        x, y, th = scans[k].odom_pose
+        nx, ny = -math.sin(th), math.cos(th)
+        scans[k] = dataclasses.replace(
+            scans[k], odom_pose=(x + side_m * nx, y + side_m * ny, th + math.radians(turn_deg))
+        )
+    loc = Localizer(clean_run.map, None, init_pose=clean_run.truth_xyt[0])
+    res = [loc.step(s) for s in scans]
+    err = _errors(clean_run, res)
+    assert err[jump - 1] < 0.02
+    assert err[jump + within :].max() < 0.03  # back on the scans within a few scans, and stays
+
+
+@pytest.fixture(scope="module")
+def long_run():
+    # the whole path: the corridor, the corner, the second corridor and the room
+    return simulate_run(clean_world(), SimConfig(seed=4), max_scans=3600)
+
+
+def test_a_kidnapped_robot_is_reported_lost_and_comes_back(long_run):
+    # carried 5 m round the corner: the scans no longer fit the odometry's pose at all
+    t_lift = float(
+        np.interp(17.5, np.cumsum(np.r_[0, np.hypot(*np.diff(long_run.truth_xyt[:, :2], axis=0).T)]), long_run.times_s)
+    )
+    kr = kidnap(long_run, [(t_lift, 5.0)])
+    run, ev = kr.run, kr.kidnaps[0]
+    loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
+    res = [loc.step(s) for s in run.scans[: ev.index_put_down + 400]]
+    err = _errors(run, res)
+    t = run.times_s
+    k0 = ev.index_put_down
+    assert err[k0 - 1] < 0.05 and err[k0] > 2.0  # tracked before; the odometry did not see the carry
+    lost = [k for k in range(k0, len(res)) if res[k].status is Status.LOST]
+    assert lost and t[lost[0]] - t[k0] <= 1.0
+    back = next(k for k in range(k0, len(res)) if err[k:].max() < 0.3)
+    assert t[back] - t[k0] <= 3.0
+    assert "relocalized" in " ".join(r.reason for r in res[k0 : back + 1])
+
+
+def test_a_bare_scanner_is_tracked_from_its_scans(clean_run):
+    bare = without_odometry(clean_run)
+    loc = Localizer(bare.map, None, init_pose=bare.truth_xyt[0])
+    res = [loc.step(s) for s in bare.scans]
+    err = _errors(bare, res)
+    assert err.mean() < 0.01 and err.max() < 0.1
+    # the robot moved: a localizer that kept its start would be metres off
+    assert np.hypot(*(bare.truth_xyt[-1, :2] - bare.truth_xyt[0, :2])) > 3.0
+
+
+def test_odometry_that_stops_mid_run_is_carried_on_by_the_scans(clean_run):
+    scans = list(clean_run.scans)
+    scans[700:] = [dataclasses.replace(s, odom_pose=None) for s in scans[700:]]
+    loc = Localizer(clean_run.map, None, init_pose=clean_run.truth_xyt[0])
+    res = [loc.step(s) for s in scans]
+    err = _errors(clean_run, res)
+    assert err[700:].mean() < 0.01 and err.max() < 0.1
+
+
+def test_a_cluttered_world_is_not_lost(clean_run):
+    run = simulate_run(cluttered_world(), SimConfig(seed=1), max_scans=1500)
+    loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
+    err = _errors(run, [loc.step(s) for s in run.scans])
+    assert err.mean() < 0.03 and err.max() < 0.25
+
+
+def test_global_start_reports_global_until_found(long_run):
+    start = 3000  # in the second corridor, the room ahead
+    loc = Localizer(long_run.map, None, init_pose="global")
+    res = [loc.step(s) for s in long_run.scans[start : start + 150]]
+    found = next(k for k, r in enumerate(res) if r.status is not Status.GLOBAL)
+    assert all(r.status is Status.GLOBAL for r in res[:found])
+    pose = np.array([r.pose for r in res[found:]])
+    err = np.hypot(*(pose[:, :2] - long_run.truth_xyt[start + found : start + len(res), :2]).T)
+    assert err.max() < 0.05
+
+
+def test_init_accepts_negative_numbers_and_global(tmp_path, clean_run):
+    from vecloc.sim.output import write_carmen
+
+    log = tmp_path / "run.clf"
+    write_carmen(dataclasses.replace(clean_run, scans=clean_run.scans[:60]), log)
+    out = tmp_path / "a.csv"
+    _x, y, th = clean_run.truth_xyt[0]
+    # a start pose that begins with a minus sign is a value, not an option
+    world = str(Path(__file__).resolve().parents[1] / "maps" / "sim-clean.dxf")
+    assert main(["localize", "--map", world, "--log", str(log), "--init", f"{-1.0},{y},{th}", "--out", str(out)]) == 0
+    assert out.read_text().splitlines()[1].split(",")[1].startswith("-")
+    out2 = tmp_path / "g.csv"
+    assert main(["localize", "--map", world, "--log", str(log), "--init", "global", "--out", str(out2)]) == 0
+    rows = out2.read_text().splitlines()
+    # the start of the clean world is a plain corridor: global localization rightly waits
+    assert rows[0].startswith("t,x,y,theta") and len(rows) == 61
+    assert {r.split(",")[-1] for r in rows[1:]} <= {"global", "ok", "singular"}
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not (DATA / "real" / "mit-csail").is_dir(), reason="../shared/data is absent")
+def test_real_log_mit_csail_is_never_lost_and_honest():
+    from vecloc.evaluation import absolute_errors, relation_errors
+    from vecloc.io.trajectory import read_relations
+    from vecloc.logs import read_scans
+    from vecloc.vmap import load_map
+
+    real = DATA / "real" / "mit-csail"
+    vm = load_map(real / "map.dxf")
+    scans, _ = read_scans(DATA / "carmen" / "mit-csail.clf")
+    init = tuple(float(v) for v in (real / "init.txt").read_text().split(","))
+    loc = Localizer(vm, None, init_pose=init)
+    res = [loc.step(s) for s in scans]
+    t = np.array([r.t for r in res])
+    pose = np.array([r.pose for r in res])
+    cov = np.array([r.cov for r in res])
+    kf = np.genfromtxt(real / "keyframes.csv", delimiter=",", names=True)
+    truth = np.column_stack([kf["x"], kf["y"], kf["theta"]])
+    ab = absolute_errors(t, pose, kf["t"], truth, est_cov=cov).summary()
+    rel = read_relations(DATA / "carmen" / "mit-csail.relations")
+    re = relation_errors(t, pose, rel.t1_s, rel.t2_s, rel.delta).summary()
+    assert ab["matched"] == len(kf)
+    assert ab["lost"] == 0  # never off by more than 0.5 m
+    assert ab["position_error_m"]["mean"] <= 0.05
+    assert ab["inside_3sigma"]["all"] >= 0.90
+    assert re["trans_error_m"]["mean"] <= 0.04 and re["rot_error_deg"]["mean"] <= 1.0
