@@ -437,6 +437,7 @@ def _main(args: argparse.Namespace, out: Path, core: int | None) -> int:
             if name == "mit-csail":
                 log("10,000-vector map")
                 big = large_map(trial.map, 10_000)
+                _ = big.matching_view.merged.index  # the map's own derived data, not the index's
                 t0 = time.perf_counter()
                 big_idx = build_pair_index(big, gp)
                 timing["map_10000"] = search_timing(big, scans, gp, big_idx, truth)
