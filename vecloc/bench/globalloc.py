@@ -262,7 +262,7 @@ def run_starts(trial: Trial, params: GlobalParams, index=None, *, horizon_s: flo
         "median_time_to_correct_s": float(np.median(found_t)) if found_t else None,
         "correct_error_mean_m": float(errs[:, 0].mean()) if errs.size else None,
         "correct_error_mean_deg": float(errs[:, 1].mean()) if errs.size else None,
-        "median_update_ms": float(np.median([r["median_update_ms"] for r in rows])) if rows else None,
+        "median_update_ms": float(np.median([float(r["median_update_ms"]) for r in rows])) if rows else None,
         "starts_detail": rows,
     }
 
@@ -293,7 +293,7 @@ def search_timing(vm: VectorMap, scans: list[Scan], params: GlobalParams, index=
                 good = math.hypot(e[0], e[1]) <= MAX_ERROR_M and abs(math.remainder(e[2], 2 * math.pi)) <= MAX_ERROR_RAD
                 o = "correct" if good else "wrong"
             outcomes.append(o)
-    out = {
+    out: dict = {
         "map_vectors": len(vm),
         "scans": len(times),
         "median_ms": float(np.median(times) * 1e3),

@@ -134,12 +134,11 @@ class GlobalTracker:
         first_gate = gp.track_distance_m if delta is not None else gp.no_odom_distance_m
         # 1. carry every hypothesis to this scan, re-refine and re-score it
         moved = [self._carry(tr, sd, delta, first_gate) for tr in self._tracks]
+        delta_used: tuple[float, float, float] | None = delta
         if delta is None and moved:
             # without odometry the best hypothesis' own motion stands in for it (carrying newcomers back)
             best = max(range(len(moved)), key=lambda k: self._tracks[k].log_likelihood + moved[k].log_likelihood)
             delta_used = relative(self._tracks[best].pose, moved[best].pose)
-        else:
-            delta_used = delta
         # scans taken from about the same place are not independent evidence
         w = 1.0 if not self._history else self._novelty(delta_used)
         carried = [self._add(tr, c, w) for tr, c in zip(self._tracks, moved, strict=True)]
