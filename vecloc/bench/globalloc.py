@@ -32,6 +32,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -199,7 +200,7 @@ def sim_trial(world, n_starts: int, *, seed: int, period_s: float, config=None) 
 def run_starts(trial: Trial, params: GlobalParams, index=None, *, horizon_s: float = 3.0, label: str = "") -> dict:
     """From every start scan: a fresh tracker, scans and odometry up to ``horizon_s``; outcomes."""
     index = index if index is not None else build_pair_index(trial.map, params)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for s in progress(trial.start_scans.tolist(), label=label or trial.name):
         tracker = GlobalTracker(trial.map, params, index)
         t0 = trial.scans[s].t
@@ -262,7 +263,7 @@ def run_starts(trial: Trial, params: GlobalParams, index=None, *, horizon_s: flo
         "median_time_to_correct_s": float(np.median(found_t)) if found_t else None,
         "correct_error_mean_m": float(errs[:, 0].mean()) if errs.size else None,
         "correct_error_mean_deg": float(errs[:, 1].mean()) if errs.size else None,
-        "median_update_ms": float(np.median([float(r["median_update_ms"]) for r in rows])) if rows else None,
+        "median_update_ms": float(np.median([r["median_update_ms"] for r in rows])) if rows else None,
         "starts_detail": rows,
     }
 
