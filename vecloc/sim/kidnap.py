@@ -157,33 +157,32 @@ def kidnap(run: SimRun, events: Sequence[tuple[float, float]], *, carry_speed_mp
 def random_kidnaps(
     run: SimRun, seed: int, *, count: int = 1, margin_before_s: float = 10.0, margin_after_s: float = 20.0
 ) -> list[tuple[float, float]]:
-    """``count`` kidnapping events ``(t_lift_s, distance_m)`` for :func:`kidnap`, drawn from
-    ``seed``: distances 2-10 m, lifts spread over the run, at least ``margin_before_s`` after the
-    start (or a previous put-down) and leaving ``margin_after_s`` of the run after each put-down
-    (shorter distances where the path does not allow the drawn one)."""
+    """Up to ``count`` kidnapping events ``(t_lift_s, distance_m)`` for :func:`kidnap`, drawn from
+    ``seed``: distances 2-10 m (shorter where the path does not get that far in time), lifts spread
+    over the run, at least ``margin_before_s`` after the start or the previous put-down, and each
+    put-down leaving ``margin_after_s`` of the run."""
     rng = np.random.default_rng(seed)
     times, xy = run.times_s, run.truth_xyt[:, :2]
+    last_ok = times[-1] - margin_after_s  # the latest put-down
     out: list[tuple[float, float]] = []
     t_free = times[0] + margin_before_s
-    span = (times[-1] - t_free) / max(count, 1)
     for k in range(count):
-        t_lift = (
-            float(t_free + rng.uniform(0.1, 0.5) * span) if k == 0 else float(t_free + rng.uniform(0.0, 0.4) * span)
-        )
-        dist = float(rng.uniform(KIDNAP_DISTANCE_M[0], KIDNAP_DISTANCE_M[1] - 0.1))
-        i = int(np.searchsorted(times, t_lift, side="right")) - 1
-        if i < 1:
+        span = (last_ok - t_free) / (count - k)
+        for _attempt in range(20):
+            if span <= 0:
+                break
+            t_lift = float(t_free + rng.uniform(0.1, 0.6) * span)
+            dist = float(rng.uniform(KIDNAP_DISTANCE_M[0], KIDNAP_DISTANCE_M[1] - 0.1))
+            i = int(np.searchsorted(times, t_lift, side="right")) - 1
+            reach = np.hypot(*(xy[i + 1 :] - xy[i]).T)
+            ok = times[i + 1 :] <= last_ok
+            if i < 1 or not ok.any() or reach[ok].max() < KIDNAP_DISTANCE_M[0]:
+                continue
+            dist = min(dist, float(reach[ok].max()))
+            j = i + 1 + int(np.flatnonzero(reach >= dist)[0])
+            out.append((t_lift, dist))
+            t_free = float(times[j] + margin_before_s)
             break
-        reach = np.hypot(*(xy[i + 1 :] - xy[i]).T)
-        ok = times[i + 1 :] <= times[-1] - margin_after_s
-        if not ok.any():
-            break
-        dist = float(min(dist, reach[ok].max()))
-        if dist < KIDNAP_DISTANCE_M[0]:
-            break
-        j = i + 1 + int(np.flatnonzero(reach >= dist)[0])
-        out.append((t_lift, dist))
-        t_free = float(times[j] + margin_before_s)
     return out
 
 

@@ -21,8 +21,8 @@ are 16-gons. The world is then turned by a random angle so that no plan is align
 The path keeps ``MIN_CLEARANCE_M + 0.1`` from the map and ``MIN_CLEARANCE_M + 0.05`` from every
 obstacle, both along its polyline and along the curve the simulator drives with
 :func:`suite_config` (corner arcs of 0.65 m, turn rate limit 90 deg/s). Every path has 90 deg
-corners and one reversal, a 180 deg turn in place; halls and open plans also have 45 deg and
-shallower corners.
+corners and a reversal, a 180 deg turn in place (the office path has one in each room it visits);
+halls and open plans also have 45 deg and other corners.
 
 Obstacles (boxes, cabinets, chairs, bins, people, tables: objects absent from the map) are placed
 one after the other near points drawn evenly along the path (against the wall a ray from the point
