@@ -163,12 +163,18 @@ def _model_cov(ep: EstimationParams) -> np.ndarray:
     return np.diag([ep.model_sigma_xy_m**2, ep.model_sigma_xy_m**2, ep.model_sigma_theta_rad**2])
 
 
+@nb.njit(cache=True)
 def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
     """``cov`` with each axis' variance raised to at least the floor's (correlations scaled along)."""
-    d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    want = np.sqrt(np.maximum(np.diag(cov), np.diag(floor)))
-    scale = want / d
-    return cov * np.outer(scale, scale)
+    scale = np.empty(3)
+    for i in range(3):
+        v = max(cov[i, i], 1e-300)
+        scale[i] = math.sqrt(max(v, floor[i, i]) / v)
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = cov[i, j] * scale[i] * scale[j]
+    return out
 
 
 @nb.njit(cache=True)
@@ -216,6 +222,8 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
     k = mp.gate_sigma
     if k <= 0 or var_theta <= 0 or len(vectors) == 0:
         return _ZERO_OFFSET, var_theta
+    if k * math.sqrt(var_theta) <= mp.max_distance_m / mp.heading_search_range_m:
+        return _ZERO_OFFSET, var_theta  # within one gate even at the farthest range judged
     r2 = np.concatenate([(vectors.start_xy**2).sum(1), (vectors.end_xy**2).sum(1)])
     r_far = min(
         math.sqrt(max(float(np.partition(r2, int(0.9 * (r2.size - 1)))[int(0.9 * (r2.size - 1))]), 1e-6)),
