@@ -22,7 +22,7 @@ status and until the error is under 0.3 m for good (up to the next kidnapping or
 
 ``--quick`` runs seed 0 of every kind at both ratios, 10 % odometry noise and runs cut to 2,500
 scans (the bare ones are shorter anyway). A run whose localizer steps take more than 30 s in all
-(20 s with ``--quick``; ``--run-budget``) is stopped, scored on the scans it did and failed. Worlds are cached on disk (a few hundred kB each,
+(10 s with ``--quick``; ``--run-budget``) is stopped, scored on the scans it did and failed. Worlds are cached on disk (a few hundred kB each,
 keyed by the generator's source), runs are not.
 """
 
@@ -79,7 +79,7 @@ RECOVERED_M = 0.3
 QUICK_MAX_SCANS = 2500
 #: a run stops once its localizer steps have taken this long in all (it then fails every target) [s]
 RUN_BUDGET_S = 30.0
-QUICK_RUN_BUDGET_S = 20.0
+QUICK_RUN_BUDGET_S = 10.0
 
 
 # -- metrics (pure) ----------------------------------------------------------------------------------

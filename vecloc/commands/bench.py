@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="stop a run after S seconds of localizer time; it fails every target (default 30, 20 with --quick)",
+        help="stop a run after S seconds of localizer time; it fails every target (default 30, 10 with --quick)",
     )
     rob.add_argument(
         "--no-cache", action="store_true", help="generate the worlds afresh (default: kept in ~/.cache/vecloc/worlds)"
