@@ -508,6 +508,7 @@ class Localizer:
         self._reloc_t: float | None = None
         self._reloc_best: tuple[np.ndarray, np.ndarray] | None = None  # (winner, tracked pose) last search
         self._reloc_count = 0  # consecutive searches that agreed on the winner
+        self._reloc_cost_s = 0.0  # CPU time of the last global search
         if isinstance(init_pose, str):
             if init_pose != "global":
                 raise EstimationError(f"init_pose must be a pose, None or 'global', got {init_pose!r}")
@@ -777,7 +778,9 @@ class Localizer:
     def _global_update(self, scan: Scan, odom):
         """One scan of evidence for the global localizer, with the odometry since its last one."""
         delta = None if odom is None or self._reloc_odom is None else relative(self._reloc_odom, odom)
+        t0 = time.perf_counter()
         result = self._global_tracker().update(scan, delta)
+        self._reloc_cost_s = time.perf_counter() - t0
         self._reloc_running = True
         self._reloc_odom = odom
         self._reloc_t = float(scan.t)
@@ -837,7 +840,10 @@ class Localizer:
         """Lost: global localization on the scans (every ``tracking.relocalize_period_s``) while the
         tracker goes on; a hypothesis that clearly wins becomes the pose."""
         tp = self.params.tracking
-        if self._reloc_t is not None and res.t - self._reloc_t < tp.relocalize_period_s:
+        # at most every relocalize_period_s of log time, and (live or replayed) never more than
+        # tracking.relocalize_cpu_share of the time: a costly search waits longer for the next
+        wait = max(tp.relocalize_period_s, self._reloc_cost_s / max(tp.relocalize_cpu_share, 1e-3))
+        if self._reloc_t is not None and res.t - self._reloc_t < wait:
             return res
         g = self._global_update(scan, self._odom_now)
         best = g.best

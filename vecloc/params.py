@@ -329,6 +329,14 @@ class TrackingParams(_Validated):
     relocalize_period_s: float = _p(
         0.25, "s", 0.0, 10.0, "while lost, a global search at most this often (its evidence accumulates)", 0.05
     )
+    relocalize_cpu_share: float = _p(
+        0.5,
+        "1",
+        0.01,
+        1.0,
+        "while lost, global searches take at most about this share of the log's time (a costly one waits longer)",
+        0.01,
+    )
     relocalize_gain: float = _p(
         2.0,
         "1",
