@@ -117,8 +117,12 @@ def _check_tries(results: list, n_scans: int) -> int:
             assert err == "vecloc: interrupted\n" and not exists
         elif rc == 0:  # the signal came after the run
             assert err.count("\n") == 1 and err.startswith(f"vecloc: {n_scans} scans") and rows == n_scans + 1
-        else:  # before vecloc's handler was installed (importing): the default action, silent
-            assert rc == -signal.SIGTERM and err == "" and not exists
+        else:
+            # before vecloc's handler was installed (importing), or after the run had finished and
+            # the default action was back (shutting down): killed silently, nothing half-written
+            assert rc == -signal.SIGTERM
+            finished = err.count("\n") == 1 and err.startswith(f"vecloc: {n_scans} scans") and rows == n_scans + 1
+            assert (err == "" and not exists) or finished, err
     return interrupted
 
 
