@@ -14,6 +14,7 @@ corner or cross wall is matched.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -321,7 +322,9 @@ def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp:
     return matches, est
 
 
-def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred) -> StepResult:
+def process_scan(
+    scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred, *, extracted=None
+) -> StepResult:
     """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status).
 
     The gates of step 2 (direction, distance, candidate region) grow with the predicted pose
@@ -334,8 +337,11 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     cov_pred = np.asarray(cov_pred, np.float64)
     sp, mp, ep = params.segmentation, params.matching, params.estimation
     # Step 1: vector extraction (robot frame)
-    points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
-    vectors = extract_vectors(points, sp)
+    if extracted is None:
+        points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
+        vectors = extract_vectors(points, sp)
+    else:  # step 1 already done on this scan with these parameters (the motion from the scans)
+        points, vectors = extracted
     t1 = time.perf_counter()
     # Step 2: the candidate region psi_G at the predicted pose, then matching in the map frame
     max_angle, var_theta, grow = _gates(cov_pred, mp)
@@ -433,6 +439,12 @@ def process_scan(scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, 
     return result(Status.SINGULAR if est.singular else Status.OK, pose, cov, est, reason, health=e_new)
 
 
+@functools.lru_cache(maxsize=8)
+def _scan_match_params(ep: EstimationParams, range_sigma_m: float) -> EstimationParams:
+    """Step 3's parameters for scan-to-scan matching: the other scan's vectors are as good as the sensor."""
+    return dataclasses.replace(ep, map_sigma_m=range_sigma_m)
+
+
 @dataclass(frozen=True, eq=False)
 class _Segments:
     """Directed segments with what matching and estimation read of a map (the last scan's vectors)."""
@@ -500,6 +512,7 @@ class Localizer:
         self._last_accept_t: float | None = None
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
+        self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
         self.searching = False  # no pose yet: global localization is gathering evidence
@@ -592,11 +605,12 @@ class Localizer:
         sp, mp, ep = self.params.segmentation, self.params.matching, self.params.estimation
         points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
         vectors = extract_vectors(points, sp)
+        self._extracted = (scan, points, vectors)
         if len(vectors) < ep.min_matches:
             return pose_cv, q_cv
         segs = _Segments(prev.start_xy, prev.end_xy)
         cand = np.arange(len(prev), dtype=np.int64)
-        ep_s = dataclasses.replace(ep, map_sigma_m=sp.range_sigma_m)
+        ep_s = _scan_match_params(ep, sp.range_sigma_m)
         w = _weights(vectors, ep.min_sigma_m)
         max_angle, var_theta, _ = _gates(q_cv, mp)
         offsets, var_left = _heading_offsets(vectors, var_theta, mp, pose_cv, segs, cand)
@@ -658,7 +672,10 @@ class Localizer:
             return self._step_global(scan)
         prev_pose, prev_t = (None if self.pose is None else self.pose.copy()), self._last_t
         pose_pred, cov_pred = self.predict_for(scan)
-        res = process_scan(scan, self.map, self.params, pose_pred, cov_pred)
+        done = self._extracted
+        self._extracted = None
+        extracted = (done[1], done[2]) if done is not None and done[0] is scan else None
+        res = process_scan(scan, self.map, self.params, pose_pred, cov_pred, extracted=extracted)
         res = self._confirm(res)
         res = self._judge(res)
         if self.lost and self.params.tracking.relocalize:
