@@ -31,6 +31,7 @@ import numpy as np
 from vecloc.atomic import AtomicFile
 from vecloc.errors import MapError, OutputError
 from vecloc.globalloc.params import GlobalParams
+from vecloc.matching import _point_seg_d2 as _pt_seg_d2
 from vecloc.vmap import VectorMap
 
 __all__ = ["INDEX_FORMAT", "PairIndex", "build_pair_index", "cached_pair_index", "load_pair_index", "save_pair_index"]
@@ -94,18 +95,6 @@ def params_key(params: GlobalParams) -> tuple:
 
 
 # -- building ---------------------------------------------------------------------------------------
-@nb.njit(cache=True, inline="always")
-def _pt_seg_d2(px, py, ax, ay, bx, by):
-    ex = bx - ax
-    ey = by - ay
-    den = ex * ex + ey * ey
-    lam = ((px - ax) * ex + (py - ay) * ey) / den if den > 0.0 else 0.0
-    lam = min(1.0, max(0.0, lam))
-    dx = ax + lam * ex - px
-    dy = ay + lam * ey - py
-    return dx * dx + dy * dy
-
-
 @nb.njit(cache=True)
 def _seg_seg_distance(a, b, c, d):
     """Distance between segments a-b and c-d (0 when they cross)."""

@@ -40,7 +40,7 @@ import numpy as np
 
 from vecloc.estimation import PoseEstimate, estimate_pairs
 from vecloc.extraction import ScanVectors, extract_vectors
-from vecloc.globalloc.index import PairIndex, _pt_seg_d2, build_pair_index
+from vecloc.globalloc.index import PairIndex, _pt_seg_d2, _seg_seg_distance, build_pair_index
 from vecloc.globalloc.params import GlobalParams
 from vecloc.matching import match_at
 from vecloc.params import EstimationParams, SegmentationParams
@@ -231,7 +231,7 @@ def _scan_pairs(start, end, var_theta, min_len, min_sin, max_dist, tol0, tol_k, 
             cr = dirs[i, 0] * dirs[j, 1] - dirs[i, 1] * dirs[j, 0]
             if abs(cr) < min_sin:
                 continue
-            if _seg_distance(start[i], end[i], start[j], end[j]) > max_dist:
+            if _seg_seg_distance(start[i], end[i], start[j], end[j]) > max_dist:
                 continue
             a, b = (i, j) if cr > 0.0 else (j, i)
             c = abs(cr)
@@ -257,27 +257,6 @@ def _scan_pairs(start, end, var_theta, min_len, min_sin, max_dist, tol0, tol_k, 
             share_a[n] = vb / (va + vb)
             n += 1
     return a_idx[:n], b_idx[:n], alpha[:n], cross_xy[:n], ext[:n], wgt[:n], tol[:n], share_a[:n], dirs
-
-
-@nb.njit(cache=True)
-def _seg_distance(a, b, c, d):
-    r0 = b[0] - a[0]
-    r1 = b[1] - a[1]
-    s0 = d[0] - c[0]
-    s1 = d[1] - c[1]
-    den = r0 * s1 - r1 * s0
-    if den != 0.0:
-        qx = c[0] - a[0]
-        qy = c[1] - a[1]
-        t = (qx * s1 - qy * s0) / den
-        u = (qx * r1 - qy * r0) / den
-        if 0.0 <= t <= 1.0 and 0.0 <= u <= 1.0:
-            return 0.0
-    m = _pt_seg_d2(a[0], a[1], c[0], c[1], d[0], d[1])
-    m = min(m, _pt_seg_d2(b[0], b[1], c[0], c[1], d[0], d[1]))
-    m = min(m, _pt_seg_d2(c[0], c[1], a[0], a[1], b[0], b[1]))
-    m = min(m, _pt_seg_d2(d[0], d[1], a[0], a[1], b[0], b[1]))
-    return math.sqrt(m)
 
 
 @nb.njit(cache=True)
@@ -598,6 +577,19 @@ def _ray_hits_wall(sx, sy, ex, ey, m_start, m_end, origin, cell, nx, ny, cell_st
     return False
 
 
+@nb.njit(cache=True)
+def _through_wall(sx, sy, px, py, margin, m_start, m_end, origin, cell, nx, ny, cell_start, cell_items):
+    """Whether the beam from the sensor (sx, sy) to the point (px, py), stopped ``margin`` short of
+    it, crosses a map wall."""
+    length = math.hypot(px - sx, py - sy)
+    if length <= margin:
+        return False
+    f = (length - margin) / length
+    return _ray_hits_wall(
+        sx, sy, sx + f * (px - sx), sy + f * (py - sy), m_start, m_end, origin, cell, nx, ny, cell_start, cell_items
+    )
+
+
 # -- refinement and score --------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class Refined:
@@ -733,48 +725,17 @@ def _score(
                 n_expl += 1
         else:
             ll += log_eps
-        if through:
-            length = math.hypot(px - sx, py - sy)
-            if length > margin:
-                f = (length - margin) / length
-                if _ray_hits_wall(
-                    sx,
-                    sy,
-                    sx + f * (px - sx),
-                    sy + f * (py - sy),
-                    m_start,
-                    m_end,
-                    origin,
-                    cell,
-                    nx,
-                    ny,
-                    cell_start,
-                    cell_items,
-                ):
-                    n_thr += 1
+        if through and _through_wall(
+            sx, sy, px, py, margin, m_start, m_end, origin, cell, nx, ny, cell_start, cell_items
+        ):
+            n_thr += 1
     n_free_thr = 0
     if through:
         for k in range(0, free.shape[0], stride):
             px = pose[0] + c * free[k, 0] - s * free[k, 1]
             py = pose[1] + s * free[k, 0] + c * free[k, 1]
-            length = math.hypot(px - sx, py - sy)
-            if length > margin:
-                f = (length - margin) / length
-                if _ray_hits_wall(
-                    sx,
-                    sy,
-                    sx + f * (px - sx),
-                    sy + f * (py - sy),
-                    m_start,
-                    m_end,
-                    origin,
-                    cell,
-                    nx,
-                    ny,
-                    cell_start,
-                    cell_items,
-                ):
-                    n_free_thr += 1
+            if _through_wall(sx, sy, px, py, margin, m_start, m_end, origin, cell, nx, ny, cell_start, cell_items):
+                n_free_thr += 1
     return ll, n_expl, n_thr, n_free_thr, n_used
 
 
