@@ -27,6 +27,20 @@ def relative(a, b) -> tuple[float, float, float]:
     return (c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2])))
 
 
+def interpolate_pose(t_a: float, pose_a, t_b: float, pose_b, t: float) -> tuple[float, float, float]:
+    """The pose at ``t`` on the straight line from ``pose_a`` (at ``t_a``) to ``pose_b`` (at
+    ``t_b``), the heading the short way round; held at the ends (and ``pose_b`` if t_b <= t_a)."""
+    if t_b <= t_a:
+        return (float(pose_b[0]), float(pose_b[1]), float(pose_b[2]))
+    u = min(1.0, max(0.0, (t - t_a) / (t_b - t_a)))
+    dth = math.atan2(math.sin(pose_b[2] - pose_a[2]), math.cos(pose_b[2] - pose_a[2]))
+    return (
+        float(pose_a[0] + u * (pose_b[0] - pose_a[0])),
+        float(pose_a[1] + u * (pose_b[1] - pose_a[1])),
+        float(pose_a[2] + u * dth),
+    )
+
+
 def se2_log(d) -> tuple[float, float, float]:
     """The twist (vx, vy, omega) * dt whose exponential is the SE(2) increment ``d`` = (dx, dy, dtheta)."""
     dx, dy, th = (float(v) for v in d)

@@ -29,7 +29,7 @@ import numpy as np
 from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, estimate_pairs, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
-from vecloc.geometry import compose, relative, se2_exp, se2_log, wrap_angle
+from vecloc.geometry import compose, interpolate_pose, relative, se2_exp, se2_log, wrap_angle
 from vecloc.matching import Matches, candidate_box, explained_fraction, match_at, match_points
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
@@ -901,11 +901,7 @@ def _interp_odom(hist, t: float) -> tuple[float, float, float]:
         return hist[-1][1]
     for (ta, a), (tb, b) in itertools.pairwise(hist):
         if ta <= t <= tb:
-            if tb <= ta:
-                return b
-            u = (t - ta) / (tb - ta)
-            dth = math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
-            return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * dth)
+            return interpolate_pose(ta, a, tb, b, t)
     return hist[-1][1]
 
 

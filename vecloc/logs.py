@@ -12,7 +12,6 @@ from a table of (name, sniff, factory); formats add themselves with :func:`regis
 from __future__ import annotations
 
 import logging
-import math
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from vecloc.errors import LogError
+from vecloc.geometry import interpolate_pose
 from vecloc.scan import OdomRecord, Scan
 
 __all__ = [
@@ -142,11 +142,7 @@ def open_log(path: str | os.PathLike[str], **options: Any) -> LogReader:
 
 
 def _interp_pose(a: OdomRecord, b: OdomRecord, t: float) -> tuple[float, float, float]:
-    if b.t <= a.t:
-        return (b.x, b.y, b.theta)
-    u = min(1.0, max(0.0, (t - a.t) / (b.t - a.t)))
-    dth = math.atan2(math.sin(b.theta - a.theta), math.cos(b.theta - a.theta))
-    return (a.x + u * (b.x - a.x), a.y + u * (b.y - a.y), a.theta + u * dth)
+    return interpolate_pose(a.t, (a.x, a.y, a.theta), b.t, (b.x, b.y, b.theta), t)
 
 
 def scans_with_odometry(
