@@ -198,20 +198,27 @@ def read_trajectory_csv(path: str | os.PathLike[str]) -> Trajectory:
     )
 
 
+def _number_rows(p: Path, skips, n: int, names: str, *, commas: bool = False):
+    """(line number, values) of every line of ``p`` holding ``n`` finite numbers; blank and ``#``
+    lines are passed over, any other line is a counted skip."""
+    for lineno, ln in enumerate(_lines(p), 1):
+        s = ln.strip()
+        if not s or s.startswith("#"):
+            continue
+        fields = (s.replace(",", " ") if commas else s).split()
+        vals = _floats(fields) if len(fields) == n else None
+        if vals is None or not all(math.isfinite(v) for v in vals):
+            skips.add(lineno, f"expected {n} numbers {names}")
+            continue
+        yield lineno, vals
+
+
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     """A TUM trajectory ``t x y z qx qy qz qw``; theta is the quaternion's yaw, z is ignored."""
     p = Path(path)
     skips = _Skips(p)
     rows = []
-    for lineno, ln in enumerate(_lines(p), 1):
-        s = ln.strip()
-        if not s or s.startswith("#"):
-            continue
-        fields = s.replace(",", " ").split()
-        vals = _floats(fields) if len(fields) == 8 else None
-        if vals is None or not all(math.isfinite(v) for v in vals):
-            skips.add(lineno, "expected 8 numbers t x y z qx qy qz qw")
-            continue
+    for lineno, vals in _number_rows(p, skips, 8, "t x y z qx qy qz qw", commas=True):
         if abs(math.sqrt(sum(v * v for v in vals[4:])) - 1.0) > 1e-2:
             skips.add(lineno, "the quaternion is not of unit length")
             continue
@@ -228,17 +235,7 @@ def read_relations(path: str | os.PathLike[str]) -> Relations:
     """A relation file: ``t1 t2 x y z roll pitch yaw`` per line (z, roll, pitch are ignored)."""
     p = Path(path)
     skips = _Skips(p)
-    rows = []
-    for lineno, ln in enumerate(_lines(p), 1):
-        s = ln.strip()
-        if not s or s.startswith("#"):
-            continue
-        fields = s.split()
-        vals = _floats(fields) if len(fields) == 8 else None
-        if vals is None or not all(math.isfinite(v) for v in vals):
-            skips.add(lineno, "expected 8 numbers t1 t2 x y z roll pitch yaw")
-            continue
-        rows.append(vals)
+    rows = [vals for _, vals in _number_rows(p, skips, 8, "t1 t2 x y z roll pitch yaw")]
     skips.report()
     if not rows:
         raise LogError(f"{p} holds no usable relations 't1 t2 x y z roll pitch yaw' ({skips.summary()})")
