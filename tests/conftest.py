@@ -40,3 +40,27 @@ def room_segments(w=10.0, h=6.0, x0=0.0, y0=0.0):
     """A rectangular room, walls counter-clockwise so the inside (free space) is on their left."""
     c = [(x0, y0), (x0 + w, y0), (x0 + w, y0 + h), (x0, y0 + h)]
     return np.array([[*c[i], *c[(i + 1) % 4]] for i in range(4)], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's headless Chromium driven by Playwright, one per test module."""
+    from playwright.sync_api import sync_playwright
+
+    from app.measure import CHROMIUM, CHROMIUM_ARGS
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def open_dashboard(browser, url: str, *, height: int = 800):
+    """A new page on the dashboard at ``url`` once its canvas is up, and the list its page errors go to."""
+    page = browser.new_page(viewport={"width": 1280, "height": height})
+    page.set_default_timeout(15_000)
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=30_000)
+    return page, errors

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import open_dashboard
 
 from app.measure import CHROMIUM
-from app.measure import CHROMIUM_ARGS as ARGS
 
 pytestmark = [
     pytest.mark.browser,
@@ -79,24 +79,8 @@ def server():
         proc.wait(5)
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
 def _open(browser, url):
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    page.set_default_timeout(15_000)
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(url)
-    page.wait_for_selector("canvas", timeout=30_000)
-    return page, errors
+    return open_dashboard(browser, url)
 
 
 def _row(page, label: str):
