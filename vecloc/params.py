@@ -119,6 +119,26 @@ class SegmentationParams(_Validated):
     split_merge_merge_rad: float = _p(
         0.035, "rad", 0.0, 0.5, "split-and-merge: merge neighbours whose directions differ less", 0.001
     )
+    mount_x_m: float = _p(
+        0.0, "m", -5.0, 5.0, "laser mount: the sensor's x in the robot frame, added to the log's own offset", 0.005
+    )
+    mount_y_m: float = _p(
+        0.0, "m", -5.0, 5.0, "laser mount: the sensor's y in the robot frame (vecloc calibrate)", 0.005
+    )
+    mount_yaw_rad: float = _p(
+        0.0, "rad", -3.1416, 3.1416, "laser mount: the sensor's yaw in the robot frame (vecloc calibrate)", 0.0005
+    )
+    beam_step_rad: float = _p(
+        0.0,
+        "rad",
+        0.0,
+        0.1,
+        "beam angle step: beam i is at beam_first_rad + i * step (0: the angles the log gives; vecloc calibrate)",
+        0.0001,
+    )
+    beam_first_rad: float = _p(
+        -1.5707963267948966, "rad", -3.1416, 3.1416, "angle of the first beam, used when beam_step_rad > 0", 0.001
+    )
 
 
 @dataclass(frozen=True)

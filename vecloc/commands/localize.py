@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from vecloc.atomic import AtomicFile
+from vecloc.calibrate import apply_sensor_params, sensor_params_set
 from vecloc.cli import termination_requested
 from vecloc.errors import LogError, OutputError
 from vecloc.geometry import yaw_to_quaternion
@@ -262,6 +263,8 @@ def run(args: argparse.Namespace) -> int:
     log_options = {k: v for k, v in (("scan_topic", args.scan_topic), ("odom_topic", args.odom_topic)) if v}
     with ScanStream(args.log, **log_options) as stream:
         scans = iter(stream)
+        if sensor_params_set(params.segmentation):  # laser mount and beam angles of the parameter file
+            scans = (apply_sensor_params(s, params.segmentation) for s in scans)
         first = next(scans)  # a log without usable scans raises here
         init = args.init
         if init is None:
