@@ -81,6 +81,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     conv.set_defaults(func=_convert)
 
+    from vecloc.commands import mapbuild_cli  # map build / map check (vecloc/mapbuild.py, vecloc/mapcheck.py)
+
+    mapbuild_cli.register(msub)
+
 
 def _suffix(path: Path, role: str) -> str:
     s = path.suffix.lower()
