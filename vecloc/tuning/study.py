@@ -1,0 +1,463 @@
+"""The study: an Optuna study in a database, driven by ask and tell, its trials evaluated by workers.
+
+One driver process asks the sampler for parameter sets, hands them to the workers
+(:mod:`vecloc.tuning.workers`), and tells the figures back; only the driver touches the database, so
+a SQLite file serves any number of workers, local or on a Ray cluster, and the study is the same
+whichever ran it (``optuna-dashboard sqlite:///FILE`` shows it).
+
+Resuming, without a trial lost or repeated:
+
+- the number of trials asked for counts the finished trials *in the database*: rerunning the same
+  command after Ctrl-C, ``kill -9`` or a crash continues where the study stopped;
+- every trial in progress carries its driver (host, pid, process start time) and a heartbeat
+  (Optuna's RDB heartbeat, recorded by the driver while a worker evaluates it). On Ctrl-C the driver
+  fails its trials in progress and queues each again, with the same parameters
+  (:class:`optuna.storages.RetryHeartbeatStaleTrialCallback`); after ``kill -9`` the next driver on
+  the same host sees the dead owner and does the same at once, and a trial whose driver ran on
+  another host is taken back once its heartbeat is stale (``grace_period``);
+- a finished trial is never evaluated again; a failed one is retried once, under a new number, and
+  the retry names the trial it replaces (system attribute ``failed_trial``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import logging
+import math
+import os
+import socket
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vecloc.errors import ParameterError
+from vecloc.tuning.objectives import OBJECTIVES, Objective, objective_values
+from vecloc.tuning.space import SearchSpace
+from vecloc.tuning.workers import TuneError
+
+__all__ = [
+    "SAMPLERS",
+    "RunStats",
+    "StudyInfo",
+    "best_trial",
+    "done_count",
+    "make_sampler",
+    "open_study",
+    "param_importances",
+    "reclaim_dead_trials",
+    "run_study",
+]
+
+log = logging.getLogger("vecloc")
+
+SAMPLERS = ("auto", "tpe", "cmaes", "nsga2", "random")
+#: seconds between heartbeats of a trial in progress; a trial of another host is taken back after
+#: GRACE_S without one
+HEARTBEAT_S = 10
+GRACE_S = 60
+#: a study remembers what it was made for; a later run must match
+_ATTRS = ("vecloc_objectives", "vecloc_space", "vecloc_sampler")
+
+
+@dataclass(frozen=True)
+class StudyInfo:
+    """What a study was made for: its objectives (names), search space (keys) and sampler."""
+
+    objectives: tuple[str, ...]
+    space: tuple[str, ...]
+    sampler: str
+
+
+def make_sampler(name: str, n_objectives: int, *, seed: int | None = None, n_trials: int = 100):
+    """An Optuna sampler: ``auto`` is TPE for one objective and NSGA-II for several (see docs/tuning.md)."""
+    import optuna
+
+    if name not in SAMPLERS:
+        raise ParameterError(f"unknown sampler {name!r}; choose from {', '.join(SAMPLERS)}")
+    if name == "auto":
+        name = "tpe" if n_objectives == 1 else "nsga2"
+    if name == "tpe":
+        # multivariate: the thresholds are coupled; group: the conditional parameters are modelled
+        # apart where they are present; constant liar: trials in progress repel the next asks
+        return optuna.samplers.TPESampler(multivariate=True, group=True, constant_liar=True, seed=seed)
+    if name == "cmaes":
+        if n_objectives != 1:
+            raise ParameterError("CMA-ES optimises one objective; use nsga2 or tpe for several")
+        return optuna.samplers.CmaEsSampler(
+            seed=seed,
+            warn_independent_sampling=False,
+            independent_sampler=optuna.samplers.TPESampler(seed=seed),
+        )
+    if name == "nsga2":
+        pop = int(min(50, max(8, n_trials // 5)))
+        return optuna.samplers.NSGAIISampler(population_size=pop, seed=seed)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def quiet_optuna() -> None:
+    """Optuna's notes on its experimental features (the heartbeat used with ask and tell) are not
+    the user's business; its per-trial log lines neither (the progress bar shows them)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+
+
+def _storage(url: str, *, heartbeat_s: int, grace_s: int):
+    import optuna
+
+    try:
+        return optuna.storages.RDBStorage(
+            url,
+            engine_kwargs={"connect_args": {"timeout": 30}} if url.startswith("sqlite") else None,
+            heartbeat_interval=heartbeat_s,
+            grace_period=grace_s,
+            heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3),
+        )
+    except Exception as err:  # SQLAlchemy's errors: a bad URL, a missing driver, a server that does not answer
+        raise TuneError(f"cannot open the study database {url}: {str(err).splitlines()[0]}") from err
+
+
+def open_study(
+    url: str,
+    name: str,
+    objectives: Sequence[Objective],
+    space: SearchSpace,
+    *,
+    sampler: str = "auto",
+    seed: int | None = None,
+    n_trials: int = 100,
+    heartbeat_s: int = HEARTBEAT_S,
+    grace_s: int = GRACE_S,
+):
+    """Create the study ``name`` in the database at ``url`` (any SQLAlchemy URL), or load it when it
+    exists; a study made for other objectives, another space or sampler is refused."""
+    import optuna
+
+    quiet_optuna()
+    storage = _storage(url, heartbeat_s=heartbeat_s, grace_s=grace_s)
+    info = StudyInfo(tuple(o.name for o in objectives), tuple(space.keys), sampler)
+    directions = [o.direction for o in objectives]
+    smp = make_sampler(sampler, len(objectives), seed=seed, n_trials=n_trials)
+    try:
+        study = optuna.create_study(
+            storage=storage, study_name=name, directions=directions, sampler=smp, load_if_exists=True
+        )
+    except ValueError as err:  # directions differ from the stored study's
+        raise TuneError(f"study {name!r} in {url} does not match: {err}") from err
+    attrs = study.user_attrs
+    stored = StudyInfo(
+        tuple(attrs.get("vecloc_objectives", ())), tuple(attrs.get("vecloc_space", ())), attrs.get("vecloc_sampler", "")
+    )
+    if not stored.objectives:
+        study.set_user_attr("vecloc_objectives", list(info.objectives))
+        study.set_user_attr("vecloc_space", list(info.space))
+        study.set_user_attr("vecloc_sampler", info.sampler)
+        study.set_user_attr("vecloc_space_bounds", space.describe())
+    elif stored != info:
+        what = [
+            f"{k} {', '.join(a) if isinstance(a, tuple) else a}"
+            for k, a, b in zip(
+                ("objectives", "space", "sampler"),
+                (stored.objectives, stored.space, stored.sampler),
+                (info.objectives, info.space, info.sampler),
+            )
+            if a != b
+        ]
+        raise TuneError(
+            f"study {name!r} in {url} was made with other settings ({'; '.join(what)}); "
+            "give the same options, another --study-name, or another --study database"
+        )
+    return study
+
+
+# -- who runs a trial ----------------------------------------------------------------------------------
+def _start_time(pid: int) -> str | None:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[19]  # field 22: start time in clock ticks since boot
+
+
+def _me() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}:{_start_time(os.getpid()) or ''}"
+
+
+def _alive(owner: str) -> bool | None:
+    """Whether the driver named ``host:pid:start`` runs; None when it ran on another host."""
+    try:
+        host, pid_s, start = owner.rsplit(":", 2)
+        pid = int(pid_s)
+    except ValueError:
+        return None
+    if host != socket.gethostname():
+        return None
+    now = _start_time(pid)
+    if now is None:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    return not start or now == start
+
+
+def _fail_and_retry(study, trial_id: int) -> bool:
+    import optuna
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    try:
+        if not storage.set_trial_state_values(trial_id, state=TrialState.FAIL):
+            return False
+    except optuna.exceptions.UpdateFinishedTrialError:
+        return False  # another driver finished or failed it first
+    optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3)(study, storage.get_trial(trial_id))
+    return True
+
+
+def reclaim_dead_trials(study, *, grace_s: float = GRACE_S) -> int:
+    """Fail, and queue again, the trials in progress whose driver is dead: on this host by its pid,
+    elsewhere by a stale heartbeat; a trial with no owner at all once it is older than ``grace_s``.
+    Returns how many were taken back."""
+    import optuna
+    from optuna.trial import TrialState
+
+    n = 0
+    now = datetime.datetime.now()
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        owner = t.user_attrs.get("driver")
+        dead = False
+        if owner is not None:
+            dead = _alive(owner) is False
+        elif t.datetime_start is not None and (now - t.datetime_start).total_seconds() > grace_s:
+            dead = True
+        if dead and _fail_and_retry(study, t._trial_id):
+            n += 1
+    before = len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,)))
+    optuna.storages.fail_stale_trials(study)  # other hosts: by the heartbeat
+    n += len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))) - before
+    return n
+
+
+def done_count(study) -> tuple[int, int, int]:
+    """(finished, in progress, queued) trials in the database; finished = complete, or failed as an
+    invalid parameter set (never retried)."""
+    from optuna.trial import TrialState
+
+    done = running = waiting = 0
+    for t in study.get_trials(deepcopy=False):
+        if t.state == TrialState.COMPLETE or (t.state == TrialState.FAIL and "invalid" in t.user_attrs):
+            done += 1
+        elif t.state == TrialState.RUNNING:
+            running += 1
+        elif t.state == TrialState.WAITING:
+            waiting += 1
+    return done, running, waiting
+
+
+# -- the driver loop -----------------------------------------------------------------------------------
+@dataclass
+class RunStats:
+    """What one run of the driver did: trials finished, wall time, and where the time went."""
+
+    trials: int = 0
+    wall_s: float = 0.0
+    driver_s: float = 0.0  # sum over trials of submit -> result, at the driver
+    worker_s: float = 0.0  # sum of the trials' wall time inside the workers
+    localizer_s: float = 0.0  # sum of the time inside Localizer.step
+    startup_s: list[float] = field(default_factory=list)  # each worker's start-up and warm-up
+    first_result_s: float | None = None
+    capacity: int = 1
+    reclaimed: int = 0
+    interrupted: bool = False
+    requeued: int = 0
+
+    def summary(self) -> dict:
+        def share(num: float, den: float) -> float:
+            return float(1.0 - num / den) if den > 0 else math.nan
+
+        span = self.wall_s - (self.first_result_s or 0.0)
+        return {
+            "trials": self.trials,
+            "wall_s": self.wall_s,
+            "workers": self.capacity,
+            "trials_per_min": 60.0 * self.trials / self.wall_s if self.wall_s > 0 else math.nan,
+            "trials_per_min_after_first": 60.0 * (self.trials - 1) / span if self.trials > 1 and span > 0 else math.nan,
+            "worker_startup_s": self.startup_s,
+            "localizer_s": self.localizer_s,
+            # the share of each trial's time spent outside Localizer.step: inside the worker (set-up,
+            # scoring), at the driver (sending, start-up and warm-up included), and of the workers'
+            # whole time (idle while the driver asks and tells included)
+            "overhead_in_worker": share(self.localizer_s, self.worker_s),
+            "overhead_per_trial": share(self.localizer_s, self.driver_s),
+            "overhead_of_worker_time": share(self.localizer_s, self.capacity * self.wall_s),
+            "reclaimed_at_start": self.reclaimed,
+            "interrupted": self.interrupted,
+            "requeued_on_interrupt": self.requeued,
+        }
+
+
+def _attrs(result: dict, objectives: Sequence[Objective]) -> dict:
+    per_case = result["cases"]
+    out: dict[str, Any] = {
+        "cases": {
+            n: {k: v for k, v in r.items() if k in (*OBJECTIVES, "failed", "status", "scans_run", "localizer_s")}
+            for n, r in per_case.items()
+        },
+        "localizer_s": result["localizer_s"],
+        "worker_s": result["worker_s"],
+    }
+    failed = {n: r["failed"] for n, r in per_case.items() if "failed" in r}
+    if failed:
+        out["failed"] = failed
+    return out
+
+
+def run_study(
+    study,
+    space: SearchSpace,
+    workers,
+    objectives: Sequence[Objective],
+    n_trials: int,
+    *,
+    weights: dict[str, float] | None = None,
+    enqueue_defaults: bool = True,
+    heartbeat_s: float = HEARTBEAT_S,
+    grace_s: float = GRACE_S,
+    on_trial: Callable[[Any, RunStats], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> RunStats:
+    """Run the study until ``n_trials`` trials are finished in the database (see the module doc).
+
+    The first trial of a new study is the base parameter set (the defaults), so the report always
+    compares with it. ``on_trial(frozen_trial, stats)`` is called after each trial is told;
+    ``should_stop()`` ends the run early (a dashboard's Stop), trials in progress queued again."""
+    from optuna.trial import TrialState
+
+    stats = RunStats(capacity=workers.capacity)
+    stats.reclaimed = reclaim_dead_trials(study, grace_s=grace_s)
+    if enqueue_defaults and not study.get_trials(deepcopy=False):
+        study.enqueue_trial(space.defaults(), user_attrs={"defaults": True})
+    weights = weights or {}
+    me = _me()
+    pending: dict[int, tuple[Any, float]] = {}  # trial number -> (trial, time submitted)
+    t_start = time.perf_counter()
+    last_beat = 0.0
+    storage = study._storage
+    try:
+        while True:
+            if should_stop is not None and should_stop():
+                raise KeyboardInterrupt
+            done, running, _ = done_count(study)
+            foreign = running - len(pending)
+            if len(pending) < workers.capacity and done + running < n_trials:
+                trial = study.ask()
+                trial.set_user_attr("driver", me)
+                storage.record_heartbeat(trial._trial_id)
+                values = space.suggest(trial)
+                pending[trial.number] = (trial, time.perf_counter())
+                workers.submit(trial.number, values)
+                continue
+            if not pending:
+                if done >= n_trials:
+                    break
+                if foreign > 0:  # other drivers' trials: wait for them, or for their heartbeat to go stale
+                    time.sleep(min(2.0, heartbeat_s))
+                    stats.reclaimed += reclaim_dead_trials(study, grace_s=grace_s)
+                    continue
+                break
+            results = workers.wait(timeout_s=heartbeat_s / 2)
+            now = time.perf_counter()
+            if now - last_beat >= heartbeat_s / 2:
+                for trial, _ in pending.values():
+                    storage.record_heartbeat(trial._trial_id)
+                last_beat = now
+            for number, result in results:
+                trial, t_sub = pending.pop(number)
+                if stats.first_result_s is None:
+                    stats.first_result_s = now - t_start
+                stats.driver_s += now - t_sub
+                stats.worker_s += result["worker_s"]
+                stats.localizer_s += result["localizer_s"]
+                if "startup_s" in result:
+                    stats.startup_s.append(result["startup_s"])
+                if "invalid" in result:
+                    trial.set_user_attr("invalid", result["invalid"])
+                    frozen = study.tell(trial, state=TrialState.FAIL)
+                else:
+                    for k, v in _attrs(result, objectives).items():
+                        trial.set_user_attr(k, v)
+                    trial.set_user_attr("wall_s", now - t_sub)
+                    values = objective_values(result["cases"], weights, objectives)
+                    frozen = study.tell(trial, values)
+                stats.trials += 1
+                stats.wall_s = time.perf_counter() - t_start
+                if on_trial is not None:
+                    on_trial(frozen, stats)
+    except KeyboardInterrupt:
+        stats.interrupted = True
+        raise
+    finally:
+        workers.close()
+        # trials in progress: failed and queued again, so a resumed study evaluates them once
+        for trial, _ in pending.values():
+            with contextlib.suppress(Exception):
+                if _fail_and_retry(study, trial._trial_id):
+                    stats.requeued += 1
+        stats.wall_s = time.perf_counter() - t_start
+    return stats
+
+
+# -- results -----------------------------------------------------------------------------------------------
+def best_trial(study, objectives: Sequence[Objective]):
+    """The chosen trial: the best for one objective; for several, the Pareto-optimal trial with the
+    best first objective (the others break ties). None before a trial is complete."""
+    from optuna.trial import TrialState
+
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if not complete:
+        return None
+    sign = [1.0 if o.direction == "minimize" else -1.0 for o in objectives]
+    pool = study.best_trials if len(objectives) > 1 else complete
+    return min(pool, key=lambda t: (*(s * v for s, v in zip(sign, t.values)), t.number))
+
+
+def param_importances(study, objectives: Sequence[Objective], *, evaluator: str = "ped-anova") -> dict:
+    """Which parameters matter, per objective: ``optuna.importance.get_param_importances`` with
+    PED-ANOVA (default: no extra dependency, judges by the top trials, so penalised runs do not
+    dominate) or fANOVA (needs scikit-learn). Parameters sampled in only some trials (conditional
+    ones) are left out by Optuna. ``{objective: {param: share}}``, or ``{"error": why}``."""
+    import optuna
+    from optuna.trial import TrialState
+
+    n = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+    if n < 4:
+        return {"error": f"{n} complete trials: too few to judge importance"}
+    if evaluator == "fanova":
+        ev = optuna.importance.FanovaImportanceEvaluator(seed=0)
+    elif evaluator == "ped-anova":
+        ev = optuna.importance.PedAnovaImportanceEvaluator()
+    else:
+        raise ParameterError(f"unknown importance evaluator {evaluator!r} (ped-anova, fanova)")
+    out: dict = {}
+    for i, o in enumerate(objectives):
+        sign = 1.0 if o.direction == "minimize" else -1.0  # PED-ANOVA with a target minimises it
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                imp = optuna.importance.get_param_importances(
+                    study, evaluator=ev, target=lambda t, i=i, sign=sign: sign * t.values[i]
+                )
+        except (ImportError, ValueError, RuntimeError) as err:
+            return {"error": f"{type(err).__name__}: {str(err).splitlines()[0]}"}
+        out[o.name] = {k: float(v) for k, v in imp.items()}
+    return out
