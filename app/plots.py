@@ -72,11 +72,35 @@ def plot_series(data: dict, max_points: int = MAX_POINTS) -> dict[str, tuple[np.
     out["status"] = (tt, *status_rows(status))
     if err is not None:
         out["error"] = (tt, _peaks(np.hypot(err[:, 0], err[:, 1]), idx), _peaks(np.degrees(np.abs(err[:, 2])), idx))
+    if "explained" in data:
+        out["health"] = (tt, 100.0 * np.asarray(data["explained"], np.float64)[idx])
     return out
 
 
-def _s(label: str, color: str, width: float = 1.5, dash: list[float] | None = None) -> uplot.Series:
-    s = uplot.Series(label=label, stroke=color, width=width)
+def timing_range_ms(total_ms: np.ndarray) -> float:
+    """The top of the time-per-step axis [ms]: 3 times the 95th percentile of the total, so the
+    waits of a loaded machine (100-250 ms, where steps take 0.5 ms) do not squash the steps; the
+    clipped spikes are counted in the title."""
+    v = np.asarray(total_ms, np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 1.0
+    return float(max(3.0 * np.percentile(v, 95), 0.1))
+
+
+def cursor_series(t: np.ndarray, values: np.ndarray, t_now: float | None) -> np.ndarray:
+    """A series that is NaN except at the sample nearest ``t_now``: a marker at the scan on screen."""
+    out = np.full(len(t), np.nan)
+    if t_now is None or len(t) == 0:
+        return out
+    i = int(np.argmin(np.abs(np.asarray(t) - t_now)))
+    v = np.asarray(values, np.float64)[i]
+    out[i] = v if np.isfinite(v) else 0.0
+    return out
+
+
+def _s(label: str, color: str, width: float = 1.5, dash: list[float] | None = None, scale: str = "y") -> uplot.Series:
+    s = uplot.Series(label=label, stroke=color, width=width, scale=scale)
     if dash:
         s["dash"] = dash
     return s
@@ -100,7 +124,11 @@ _SPECS: dict[str, tuple[str, tuple[uplot.Series, ...]]] = {
         (_X, _s("error", "#d62728"), _s("+3s", "#1f77b4"), _s("-3s", "#1f77b4")),
     ),
     "matches": ("Vectors and matches per scan", (_X, _s("vectors", "#ff7f0e"), _s("matches", "#2ca02c"))),
-    "error": ("Error to ground truth", (_X, _s("|e_xy| [m]", "#d62728"), _s("|e_theta| [deg]", "#9467bd"))),
+    "error": (
+        "Error to ground truth (position [m] left axis, heading [deg] right axis)",
+        (_X, _s("|e_xy| [m]", "#d62728", scale="m"), _s("|e_theta| [deg]", "#9467bd", scale="deg")),
+    ),
+    "health": ("Health: share of the scan the map explains [%]", (_X, _s("explained [%]", "#2ca02c"))),
     "status": (
         "Status per scan (" + ", ".join(f"{i + 1} {n}" for i, n in enumerate(STATUS_NAMES)) + ")",
         (_X, *(_points(n, "#{:02x}{:02x}{:02x}".format(*STATUS_COLORS.get(n, (0, 0, 0)))) for n in STATUS_NAMES)),
@@ -108,33 +136,61 @@ _SPECS: dict[str, tuple[str, tuple[uplot.Series, ...]]] = {
 }
 
 
+_AXES = {
+    "error": (
+        uplot.Axis(),
+        uplot.Axis(scale="m", label="position error [m]"),
+        uplot.Axis(scale="deg", side=1, label="heading error [deg]", grid={"show": False}),
+    ),
+}
+_CURSOR = uplot.Series(label="scan on screen", stroke="#000", width=0, points={"show": True, "size": 9, "fill": "#000"})
+
+
 class Plots:
-    """uPlot figures in a GUI folder, updated from :func:`plot_series`."""
+    """uPlot figures in a GUI folder, updated from :func:`plot_series`; each has a marker at the
+    scan on screen (its first curve's value there)."""
 
     def __init__(self, server: viser.ViserServer) -> None:
         self.server = server
         self.handles: dict[str, viser.GuiUplotHandle] = {}
+        self.clipped_ms = 0
         empty = np.zeros(1)
         for key, (title, series) in _SPECS.items():
+            series = (*series, dict(_CURSOR, scale=series[1].get("scale", "y")))
             data = tuple(empty for _ in series)
+            scales = {"x": uplot.Scale(time=False)}
+            if key == "error":
+                scales.update(m=uplot.Scale(auto=True), deg=uplot.Scale(auto=True))
             self.handles[key] = server.gui.add_uplot(
                 data,
                 series,
                 title=title,
                 aspect=1.6,
                 legend=uplot.Legend(show=True),
-                scales={"x": uplot.Scale(time=False)},
+                scales=scales,
+                axes=_AXES.get(key),
             )
         self.updates = 0
 
-    def update(self, data: dict) -> None:
-        series = plot_series(data)
+    def update(self, data: dict, cursor_index: int | None = None) -> None:
         if len(data["t_s"]) == 0:
             return
+        series = plot_series(data)
+        t_now = None
+        if cursor_index is not None:
+            hit = np.flatnonzero(np.asarray(data["index"]) == cursor_index)
+            if hit.size:
+                t_now = float(np.asarray(data["t_s"])[hit[0]])
         for key, h in self.handles.items():
-            if key in series:
-                h.visible = True
-                h.data = tuple(np.asarray(a, np.float64) for a in series[key])
-            else:
+            if key not in series:
                 h.visible = False
+                continue
+            h.visible = True
+            arrays = tuple(np.asarray(a, np.float64) for a in series[key])
+            h.data = (*arrays, cursor_series(arrays[0], arrays[1], t_now))
+            if key == "timings":
+                top = timing_range_ms(arrays[4])
+                self.clipped_ms = int(np.sum(arrays[4] > top))
+                h.scales = {"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(0.0, top))}
+                h.title = f"Time per step [ms] ({self.clipped_ms} waits above {top:.2f} ms clipped)"
         self.updates += 1

@@ -9,6 +9,8 @@ fixed order when seen from above). Every layer is one or more scene nodes under 
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +22,18 @@ from vecloc.geometry import ellipse_xy
 from vecloc.localizer import StepResult
 from vecloc.vmap import VectorMap
 
-__all__ = ["LAYERS", "SceneView", "arrowheads_xy", "hypothesis_segments", "match_lines_xy"]
+__all__ = [
+    "COLORS",
+    "LAYERS",
+    "LEGEND",
+    "SceneView",
+    "arrowheads_xy",
+    "free_side_ticks_xy",
+    "hypothesis_segments",
+    "layer_color",
+    "match_lines_xy",
+    "pixel_size_m",
+]
 
 #: layer key -> (label, visible by default)
 LAYERS: dict[str, tuple[str, bool]] = {
@@ -36,6 +49,8 @@ LAYERS: dict[str, tuple[str, bool]] = {
     "odometry": ("Odometry trajectory", True),
     "truth": ("Ground-truth trajectory", True),
     "hypotheses": ("Global hypotheses (Where am I?)", True),
+    "ab": ("A/B trajectories", True),
+    "grid": ("Metric grid (1 m cells, 10 m sections)", True),
 }
 
 _Z = {
@@ -51,32 +66,61 @@ _Z = {
     "ellipse": 0.05,
     "robot": 0.06,
     "hypotheses": 0.07,
+    "ab": 0.016,
+    "grid": -0.01,
 }
+#: DXF layer colours (other layers take the palette in turn); all distinct from the overlays' colours
 _LAYER_COLORS = {
     "WALLS": (70, 70, 70),
-    "GLASS": (0, 160, 220),
-    "DOORS": (160, 95, 40),
-    "FURNITURE": (130, 120, 0),
+    "GLASS": (0, 120, 255),
+    "DOORS": (150, 90, 40),
+    "FURNITURE": (110, 110, 0),
 }
-_PALETTE = [(110, 60, 160), (0, 130, 90), (200, 120, 0), (120, 120, 120)]
+_PALETTE = [(100, 60, 150), (0, 110, 80), (170, 100, 0), (110, 110, 110)]
+#: one colour per thing drawn, all distinct (the legend of the Layers tab lists them)
 COLORS = {
     "points": (230, 40, 40),
-    "vector_matched": (20, 170, 60),
+    "vector_matched": (30, 160, 50),
     "vector_unmatched": (250, 150, 0),
     "matches": (210, 0, 210),
-    "matched_map": (20, 170, 60),
-    "candidate": (90, 160, 255),
+    "matched_map": (0, 190, 200),
+    "candidate": (120, 170, 255),
     "robot": (20, 70, 230),
-    "predicted": (140, 140, 140),
-    "truth_pose": (0, 150, 0),
+    "predicted": (150, 150, 150),
+    "truth_pose": (200, 160, 0),
     "ellipse": (20, 70, 230),
     "endpoint_ellipses": (120, 90, 200),
     "estimated": (20, 70, 230),
-    "odometry": (170, 170, 170),
-    "truth": (0, 170, 0),
-    "hypothesis_best": (255, 120, 0),
+    "odometry": (185, 185, 185),
+    "truth": (200, 160, 0),
+    "hypothesis_best": (255, 110, 0),
     "hypothesis": (150, 50, 200),
+    "ab_a": (20, 70, 230),
+    "ab_b": (230, 60, 120),
 }
+#: the legend: (label, colour key or RGB, layer)
+LEGEND: tuple[tuple[str, str, str], ...] = (
+    ("scan points", "points", "points"),
+    ("scan vector, matched", "vector_matched", "vectors"),
+    ("scan vector, unmatched", "vector_unmatched", "vectors"),
+    ("map vector matched by the scan", "matched_map", "matches"),
+    ("match line", "matches", "matches"),
+    ("candidate region psi_G", "candidate", "candidate"),
+    ("prediction (odometry)", "predicted", "robot"),
+    ("estimate, its 3-sigma ellipse and trajectory", "robot", "robot"),
+    ("ground truth (pose and path)", "truth", "truth"),
+    ("odometry trajectory", "odometry", "odometry"),
+    ("end-point 3-sigma ellipses", "endpoint_ellipses", "endpoint_ellipses"),
+    ("best global hypothesis", "hypothesis_best", "hypotheses"),
+    ("other global hypotheses", "hypothesis", "hypotheses"),
+    ("A/B: run A", "ab_a", "ab"),
+    ("A/B: run B", "ab_b", "ab"),
+)
+#: symbols sized in screen pixels (at the zoom of the last browser that moved its camera)
+POINT_PX = 4.0
+ARROW_PX = 10.0
+TICK_PX = 6.0
+ROBOT_PX = 22.0
 _CHUNK = 512  # trajectory points per committed scene node
 _TRACKING = ("ok", "singular")  # statuses drawn in the estimate's own colour
 
@@ -92,6 +136,30 @@ def arrowheads_xy(start_xy: np.ndarray, end_xy: np.ndarray, size_m: float = 0.25
     left = tip - h * u + 0.5 * h * n
     right = tip - h * u - 0.5 * h * n
     return np.concatenate([np.stack([left, tip], axis=1), np.stack([right, tip], axis=1)])
+
+
+def free_side_ticks_xy(start_xy: np.ndarray, end_xy: np.ndarray, size_m: float) -> np.ndarray:
+    """(M, 2, 2) a short tick from each vector's midpoint into its free side (its left)."""
+    d = end_xy - start_xy
+    length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
+    left = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
+    mid = 0.5 * (start_xy + end_xy)
+    h = np.minimum(size_m, 0.3 * length)[:, None]
+    return np.stack([mid, mid + h * left], axis=1)
+
+
+def layer_color(name: str, layer_id: int) -> tuple[int, int, int]:
+    """The colour of a DXF layer in the scene and the legend."""
+    return _LAYER_COLORS.get(name.upper(), _PALETTE[layer_id % len(_PALETTE)])
+
+
+def pixel_size_m(cam) -> float:
+    """The size of one screen pixel at the camera's look-at point [m] (nan when the camera is unknown)."""
+    try:
+        dist = float(np.linalg.norm(np.asarray(cam.position) - np.asarray(cam.look_at)))
+        return 2.0 * dist * math.tan(0.5 * float(cam.fov)) / max(int(cam.image_height), 1)
+    except (AttributeError, TypeError, ValueError):
+        return math.nan
 
 
 def match_lines_xy(vectors_map, matches, vm: VectorMap) -> np.ndarray:
@@ -179,6 +247,36 @@ class SceneView:
         self.hypotheses_drawn = 0
         self.map_bbox = (-1.0, -1.0, 1.0, 1.0)
         self.scene.set_up_direction("+z")
+        self.lock = threading.RLock()  # every redraw (callers, and the zoom below)
+        self.pixel_m = 0.02  # one screen pixel [m]: symbols are drawn at this zoom
+        self._vm: VectorMap | None = None
+        self._frame: Frame | None = None
+        self._grid = None
+        self._last_zoom = 0.0
+
+    # -- symbols in screen pixels ------------------------------------------------------------------
+    def watch_camera(self, client: viser.ClientHandle) -> None:
+        """Redraw the pixel-sized symbols (scan points, arrowheads, free-side ticks, the robot) when
+        this browser zooms by more than 20 % (viser sizes points in metres, so they follow the zoom
+        of the browser that moved last)."""
+
+        @client.camera.on_update
+        def _(cam) -> None:
+            px = pixel_size_m(cam)
+            if not (math.isfinite(px) and px > 0) or abs(px / self.pixel_m - 1.0) < 0.2:
+                return
+            if time.monotonic() - self._last_zoom < 0.1:
+                return
+            self._last_zoom = time.monotonic()
+            self.set_pixel_m(px)
+
+    def set_pixel_m(self, px: float) -> None:
+        with self.lock, self.server.atomic():
+            self.pixel_m = float(px)
+            if self._vm is not None:
+                self._draw_map_symbols(self._vm)
+            if self._frame is not None and self._vm is not None:
+                self.draw_frame(self._frame, self._vm)
 
     # -- helpers -----------------------------------------------------------------------------------
     def _segments(self, layer: str, name: str, seg_xy, color, thickness_px: float = 2.0) -> None:
@@ -223,6 +321,8 @@ class SceneView:
         if layer == "hypotheses":
             for lab in self._labels:
                 lab.visible = bool(visible)
+        if layer == "grid" and self._grid is not None:
+            self._grid.visible = bool(visible)
 
     @staticmethod
     def _empty(h) -> bool:
@@ -242,19 +342,58 @@ class SceneView:
 
     # -- map ---------------------------------------------------------------------------------------
     def draw_map(self, vm: VectorMap) -> None:
-        """The map vectors coloured by layer, an arrowhead on each (free space on its left)."""
+        """The map vectors coloured by layer, an arrowhead on each and a tick on its free side (its
+        left), and the metric grid under it."""
         self.clear_layer("map")
+        self._vm = vm
         for lid, lname in enumerate(vm.layer_names):
             keep = vm.layer_ids == lid
             if not keep.any():
                 continue
-            color = _LAYER_COLORS.get(lname.upper(), _PALETTE[lid % len(_PALETTE)])
             s, e = vm.start_xy[keep], vm.end_xy[keep]
-            self._segments("map", f"/map/{_safe(lname)}/vectors", np.stack([s, e], axis=1), color, 2.5)
-            self._segments("map", f"/map/{_safe(lname)}/arrows", arrowheads_xy(s, e), color, 1.5)
+            self._segments(
+                "map", f"/map/{_safe(lname)}/vectors", np.stack([s, e], axis=1), layer_color(lname, lid), 2.5
+            )
+        self._draw_map_symbols(vm)
         if len(vm):
             x0, y0, x1, y1 = vm.bbox_m
             self.map_bbox = (float(x0), float(y0), float(x1), float(y1))
+            self._draw_grid()
+
+    def _draw_map_symbols(self, vm: VectorMap) -> None:
+        for lid, lname in enumerate(vm.layer_names):
+            keep = vm.layer_ids == lid
+            if not keep.any():
+                continue
+            s, e = vm.start_xy[keep], vm.end_xy[keep]
+            marks = np.concatenate(
+                [arrowheads_xy(s, e, ARROW_PX * self.pixel_m), free_side_ticks_xy(s, e, TICK_PX * self.pixel_m)]
+            )
+            self._segments("map", f"/map/{_safe(lname)}/arrows", marks, layer_color(lname, lid), 1.5)
+
+    def _draw_grid(self) -> None:
+        """1 m cells, 10 m sections, over the map and 10 m around it, under everything."""
+        x0, y0, x1, y1 = self.map_bbox
+        w = math.ceil((x1 - x0) / 10.0 + 2) * 10.0
+        h = math.ceil((y1 - y0) / 10.0 + 2) * 10.0
+        cx, cy = math.floor(0.5 * (x0 + x1)), math.floor(0.5 * (y0 + y1))
+        if self._grid is not None:
+            self._grid.remove()
+        self._grid = self.scene.add_grid(
+            "/grid",
+            width=w,
+            height=h,
+            plane="xy",
+            cell_size=1.0,
+            section_size=10.0,
+            cell_color=(225, 225, 225),
+            section_color=(185, 185, 185),
+            cell_thickness=0.8,
+            section_thickness=1.2,
+            shadow_opacity=0.0,
+            position=(float(cx), float(cy), _Z["grid"]),
+            visible=self.visible["grid"],
+        )
 
     def fit_camera(self, client: viser.ClientHandle | None = None, around_xy=None, span_m: float | None = None) -> None:
         """Look straight down on the whole map, or on ``span_m`` around ``around_xy`` (one client,
@@ -291,6 +430,7 @@ class SceneView:
     def draw_frame(self, frame: Frame, vm: VectorMap) -> None:
         """The scan on screen at its pose. With no pose yet (status ``global`` before a hypothesis,
         a NaN pose) the scan, its vectors and the estimate are hidden: there is nowhere to draw them."""
+        self._frame = frame
         res: StepResult = frame.result
         pose = np.asarray(res.pose, np.float64)
         known = pose_known(pose)
@@ -311,7 +451,7 @@ class SceneView:
                 "/scan/points",
                 p3,
                 np.asarray(COLORS["points"], np.uint8),
-                point_size=0.05,
+                point_size=POINT_PX * self.pixel_m,
                 point_shape="circle",
                 precision="float32",
                 visible=visible,
@@ -320,6 +460,9 @@ class SceneView:
             self._nodes["points"].append(h)
         else:
             h.points = p3
+            size = POINT_PX * self.pixel_m
+            if abs(h.point_size - size) > 1e-9:
+                h.point_size = size
             if h.visible != visible:
                 h.visible = visible
         matched = np.zeros(len(vec), bool)
@@ -346,12 +489,13 @@ class SceneView:
         status = str(res.status)
         own = COLORS["robot"] if status in _TRACKING else STATUS_COLORS.get(status, COLORS["robot"])
         parts = []
+        size = max(0.4, ROBOT_PX * self.pixel_m)  # the robot's size, or a symbol that reads at any zoom
         if pose_known(res.predicted_pose) and not np.array_equal(res.predicted_pose, pose):
-            parts.append((_robot_outline(res.predicted_pose), COLORS["predicted"]))
+            parts.append((_robot_outline(res.predicted_pose, size), COLORS["predicted"]))
         if frame.truth_xyt is not None and pose_known(frame.truth_xyt):
-            parts.append((_robot_outline(frame.truth_xyt), COLORS["truth_pose"]))
+            parts.append((_robot_outline(frame.truth_xyt, size), COLORS["truth_pose"]))
         if known:
-            parts.append((_robot_outline(pose), own))  # last: drawn on top
+            parts.append((_robot_outline(pose, size), own))  # last: drawn on top
         robot = np.concatenate([p for p, _ in parts]) if parts else np.zeros((0, 2, 2))
         robot_colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in parts]) if parts else np.zeros((0, 3))
         self._segments("robot", "/robot", robot, robot_colors, 2.5)
@@ -451,6 +595,12 @@ class SceneView:
             self._segments(layer, f"/traj/{layer}/c{st.chunks}", _polyline_segments(xy[a : b + 1]), color, width)
             st.drawn, st.chunks = b, st.chunks + 1
         self._segments(layer, f"/traj/{layer}/head", _polyline_segments(xy[st.drawn :]), color, width)
+
+    def draw_ab(self, a_xy: np.ndarray | None, b_xy: np.ndarray | None) -> None:
+        """The trajectories of an A/B comparison (None: none)."""
+        for key, xy in (("ab_a", a_xy), ("ab_b", b_xy)):
+            seg = _polyline_segments(xy[np.isfinite(xy).all(axis=1)]) if xy is not None else np.zeros((0, 2, 2))
+            self._segments("ab", f"/ab/{key}", seg, COLORS[key], 2.5)
 
 
 def _safe(name: str) -> str:

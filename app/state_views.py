@@ -41,6 +41,7 @@ class ViewsMixin:
                 "status": tr.status[idx],
                 "pose": tr.pose[idx],
                 "error": None,
+                "explained": tr.explained[idx],
             }
             if self.has_truth:
                 err = tr.pose[idx] - self.replay.truth_xyt[idx]
@@ -87,6 +88,8 @@ class ViewsMixin:
                     timings_ms={k: 1e3 * v for k, v in r.timings_s.items()},
                     pose=tuple(float(v) for v in r.pose),
                     pose_known=known,
+                    explained=float(r.explained),
+                    since_correction=self.track.since_correction(f.index) if f.index < self.track.n else None,
                     sigma3=tuple(
                         3 * math.sqrt(max(float(r.cov[i, i]), 0.0)) if np.isfinite(r.cov[i, i]) else math.nan
                         for i in range(3)
@@ -167,7 +170,25 @@ class ViewsMixin:
                 return None
             if self.replay is None or gs.live:
                 raise VeclocError("these hypotheses are of another source: search again")
-            k = gs.scan_index
+            return self._restart_at(gs.scan_index, pose, cov)
+
+    def set_pose(self, pose, cov=None) -> Frame | None:
+        """A pose given by the user (2D Pose Estimate): the localizer starts again there, at the scan
+        on screen (``cov`` None: the localizer's initial covariance). Live: at once."""
+        pose = np.asarray(pose, np.float64).reshape(3).copy()
+        if not np.isfinite(pose).all():
+            raise VeclocError("the pose must be finite numbers")
+        with self._lock:
+            if self.live is not None:
+                self.reset_live(pose, cov)
+                return None
+            if self.replay is None:
+                raise VeclocError("no source: open a trial, a log or the LMS200 first")
+            return self._restart_at(self.index, pose, cov)
+
+    def _restart_at(self, k: int, pose, cov) -> Frame:
+        """Replay rows from k on computed again from ``pose`` (every re-run starts again there too)."""
+        with self._lock:
             self.cancel_rerun()
             self._resets[k] = (pose, cov)
             self._chain = None

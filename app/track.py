@@ -162,12 +162,14 @@ class Track:
         self.timings_s = np.full((cap, len(TIMING_KEYS)), np.nan)
         self.version = np.full(cap, -1, np.int64)
         self.reason = np.full(cap, "", object)
+        self.explained = np.full(cap, np.nan)  # the health: share of the scan the map explains
         if "t" in old:
             m = old["t"].shape[0]
             for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status", "reason"):
                 getattr(self, name)[:m] = old[name]
             self.timings_s[:m] = old["timings_s"]
             self.version[:m] = old["version"]
+            self.explained[:m] = old["explained"]
 
     @property
     def capacity(self) -> int:
@@ -186,6 +188,7 @@ class Track:
         self.n_matches[k] = res.n_matches
         self.status[k] = _STATUS_CODE[res.status]
         self.reason[k] = res.reason
+        self.explained[k] = res.explained
         self.timings_s[k] = [res.timings_s.get(key, np.nan) for key in TIMING_KEYS]
         self.version[k] = version
 
@@ -203,9 +206,15 @@ class Track:
             "status",
             "reason",
             "timings_s",
+            "explained",
         ):
             getattr(self, name)[k] = getattr(src, name)[k]
         self.version[k] = src.version[k]
+
+    def since_correction(self, k: int) -> int | None:
+        """Scans since the last full correction (status ``ok``) up to row k (0: row k is one; None: none yet)."""
+        ok = np.flatnonzero(self.status[: k + 1] == _STATUS_CODE[Status.OK])
+        return None if ok.size == 0 else int(k - ok[-1])
 
     def computed(self) -> np.ndarray:
         """Mask (n,) of rows computed at least once."""
