@@ -11,7 +11,8 @@ on (direction within ``angle_tol_rad``, both end points within ``dist_tol_m`` of
 - a coverage count along its axis in ``bin_m`` bins: how many views saw each stretch.
 
 At the end, walls that lie on one line and touch are merged (:func:`vecloc.mapclean.candidate_pairs`
-finds the pairs), each wall's stretches seen from at least ``min_views`` poses become map vectors on
+finds the pairs), each wall's stretches seen from at least ``min_views`` poses (over at least
+``min_seen_s`` or from poses ``min_baseline_m`` apart) become map vectors on
 its fitted line, and end points of walls that meet at a corner are moved to the corner. What was
 seen from fewer poses (people, doors that moved, glimpses) is dropped and reported. Vectors at
 least ``wall_length_m`` long are walls, shorter ones furniture.
@@ -85,6 +86,16 @@ class MapBuildParams(_Validated):
         0.02, "m", 0.0, 10.0, "a scan is used once the pose moved this far (or turned) since the last used one", 0.005
     )
     min_turn_rad: float = _p(0.02, "rad", 0.0, 3.2, "or turned this much", 0.005)
+    min_seen_s: float = _p(
+        0.5,
+        "s",
+        0.0,
+        1e6,
+        "a wall must be seen over at least this long, or from poses min_baseline_m apart (a person passing by "
+        "is not a wall)",
+        0.1,
+    )
+    min_baseline_m: float = _p(0.3, "m", 0.0, 1e3, "or from poses at least this far apart", 0.05)
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,6 +155,9 @@ class _Walls:
         self.cover: list[np.ndarray] = []  # views per bin
         self.n_views: list[int] = []
         self.last_scan: list[int] = []
+        self.seen_s: list[list[float]] = []  # [first, last] time seen
+        self.view0: list[tuple[float, float]] = []  # the first viewing position
+        self.baseline: list[float] = []  # farthest viewing position from it
         self.alive: list[bool] = []
         self.cells: dict[tuple[int, int], list[int]] = {}
 
@@ -215,7 +229,7 @@ class _Walls:
         rho = -uy * (mx + p0[0]) + ux * (my + p0[1])
         return ux, uy, rho, lam_min
 
-    def new(self, a, b, sums_abs: np.ndarray, scan_id: int) -> int:
+    def new(self, a, b, sums_abs: np.ndarray, scan_id: int, t_s: float = 0.0, view_xy=(0.0, 0.0)) -> int:
         w = len(self.p0)
         dx, dy = b[0] - a[0], b[1] - a[1]
         length = math.hypot(dx, dy)
@@ -234,11 +248,14 @@ class _Walls:
         self.cover.append(np.ones(max(hi - lo, 1), np.int32))
         self.n_views.append(1)
         self.last_scan.append(scan_id)
+        self.seen_s.append([t_s, t_s])
+        self.view0.append((float(view_xy[0]), float(view_xy[1])))
+        self.baseline.append(0.0)
         self.alive.append(True)
         self._register(w, 0.0, length)
         return w
 
-    def add(self, w: int, a, b, sums_abs: np.ndarray, scan_id: int) -> None:
+    def add(self, w: int, a, b, sums_abs: np.ndarray, scan_id: int, t_s: float = 0.0, view_xy=(0.0, 0.0)) -> None:
         p0, u0 = self.p0[w], self.u0[w]
         self.sums[w] += _shift_sums(sums_abs, p0)
         ux, uy, rho, _ = self.fit(p0, u0, self.sums[w])
@@ -259,6 +276,10 @@ class _Walls:
         if self.last_scan[w] != scan_id:
             self.n_views[w] += 1
             self.last_scan[w] = scan_id
+        seen = self.seen_s[w]
+        seen[0], seen[1] = min(seen[0], t_s), max(seen[1], t_s)
+        v0 = self.view0[w]
+        self.baseline[w] = max(self.baseline[w], math.hypot(view_xy[0] - v0[0], view_xy[1] - v0[1]))
 
     def _count(self, w: int, ta: float, tb: float, k) -> None:
         b = self.p.bin_m
@@ -322,6 +343,10 @@ class _Walls:
             ext = self.extent[w]
             ext[0], ext[1] = min(ext[0], float(t_w.min()) - 0.5 * b), max(ext[1], float(t_w.max()) + 0.5 * b)
         self.n_views[w] += self.n_views[v]
+        sw, sv = self.seen_s[w], self.seen_s[v]
+        sw[0], sw[1] = min(sw[0], sv[0]), max(sw[1], sv[1])
+        gap = math.hypot(self.view0[v][0] - self.view0[w][0], self.view0[v][1] - self.view0[w][1])
+        self.baseline[w] = max(self.baseline[w], gap + self.baseline[v] if self.baseline[v] else gap)
         self.alive[v] = False
 
     def segment(self, w: int) -> list[float]:
@@ -442,9 +467,9 @@ class MapBuilder:
             d = ((b[0] - a[0]) / length, (b[1] - a[1]) / length)
             w = self._walls.match(a, b, d)
             if w < 0:
-                self._walls.new(a, b, sums[k], scan_id)
+                self._walls.new(a, b, sums[k], scan_id, float(scan.t), pose[:2])
             else:
-                self._walls.add(w, a, b, sums[k], scan_id)
+                self._walls.add(w, a, b, sums[k], scan_id, float(scan.t), pose[:2])
             self.pieces += 1
         return len(vec)
 
@@ -511,7 +536,9 @@ class MapBuilder:
             cov = W.cover[w]
             lo = W.cov_lo[w]
             seen = _close_gaps(cov > 0, gap_bins)
-            good = _close_gaps(cov >= p.min_views, gap_bins) if W.n_views[w] >= p.min_views else np.zeros_like(seen)
+            lasting = W.seen_s[w][1] - W.seen_s[w][0] >= p.min_seen_s or W.baseline[w] >= p.min_baseline_m
+            often = W.n_views[w] >= p.min_views and lasting
+            good = _close_gaps(cov >= p.min_views, gap_bins) if often else np.zeros_like(seen)
             for a, b in _runs(seen):
                 sub = good[a:b]
                 kept = [(a + i, a + j) for i, j in _runs(sub) if (j - i) * p.bin_m >= p.min_length_m]
@@ -528,6 +555,8 @@ class MapBuilder:
                     kinds.append(KIND_DROPPED)
         seg = np.asarray(segs, np.float64).reshape(-1, 4)
         kind = np.asarray(kinds, np.int32)
+        views_a = np.asarray(views, np.int64)
+        n_shadows = _drop_shadows(seg, kind, views_a, p.dist_tol_m, 3.0 * p.angle_tol_rad)
         n_snapped = _snap_corners(seg, kind != KIND_DROPPED, p.corner_snap_m, p.corner_min_angle_rad)
         stats = {
             "scans_seen": self.scans_seen,
@@ -536,6 +565,7 @@ class MapBuilder:
             "walls_fused": int(sum(W.alive)),
             "walls_merged_at_end": n_merged,
             "corners_snapped": n_snapped,
+            "shadows_dropped": n_shadows,
             "min_views": p.min_views,
         }
         built = BuiltMap(seg, np.asarray(views, np.int64), np.asarray(sigmas, np.float64), kind, stats=stats)
@@ -555,6 +585,31 @@ def _find(parent: list[int], i: int) -> int:
 def _near_line(seg: np.ndarray, line, tol: float) -> bool:
     ux, uy, rho = line
     return abs(-uy * seg[0] + ux * seg[1] - rho) <= tol and abs(-uy * seg[2] + ux * seg[3] - rho) <= tol
+
+
+def _drop_shadows(seg: np.ndarray, kind: np.ndarray, views: np.ndarray, dist_m: float, angle_rad: float) -> int:
+    """Kept vectors lying along a vector seen more often (end points within ``dist_m`` of it, direction
+    within ``angle_rad``) are the same wall seen badly (a corner's mixed points): dropped (in place)."""
+    from vecloc.mapclean import candidate_pairs
+
+    if seg.shape[0] < 2:
+        return 0
+    pairs = candidate_pairs(seg, dist_m)
+    d = seg[:, 2:4] - seg[:, 0:2]
+    u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    n = 0
+    for i, j in pairs.tolist():
+        if kind[i] == KIND_DROPPED or kind[j] == KIND_DROPPED or u[i] @ u[j] < math.cos(angle_rad):
+            continue
+        weak, strong = (i, j) if views[i] < views[j] else (j, i)
+        a, b = seg[strong, 0:2], seg[strong, 2:4]
+        ab = b - a
+        lam = np.clip(((seg[weak].reshape(2, 2) - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+        dist = np.hypot(*(a + lam[:, None] * ab - seg[weak].reshape(2, 2)).T)
+        if dist.max() <= dist_m:
+            kind[weak] = KIND_DROPPED
+            n += 1
+    return n
 
 
 def _snap_corners(seg: np.ndarray, usable: np.ndarray, snap_m: float, min_angle_rad: float) -> int:
