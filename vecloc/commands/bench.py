@@ -78,6 +78,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     mc.add_argument("--out", type=Path, default=None, help="write mapclean.json here (a directory)")
     mc.set_defaults(func=_mapclean)
 
+    mb = bsub.add_parser("mapbuild", help="maps built from logs: relation error on the real logs, wall lines, speed")
+    mb.add_argument("--out", type=Path, required=True, help="output directory (results.json, maps, figures)")
+    mb.add_argument("--data", type=Path, default=None, help="data folder (default: ../shared/data from here)")
+    mb.add_argument("--scans", type=int, default=5000, help="scans of the speed run (default 5,000)")
+    mb.add_argument("--no-real", action="store_true", help="skip the real logs")
+    mb.add_argument("--force", action="store_true", help="overwrite an earlier results.json in --out")
+    mb.set_defaults(func=_mapbuild)
+
     glb = bsub.add_parser("global", help="global localization from no prior pose: real logs, simulated worlds, speed")
     glb.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md)")
     glb.add_argument("--starts", type=int, default=120, help="start scans per real log (spread over the log)")
@@ -167,5 +175,11 @@ def _fuzz(args: argparse.Namespace) -> int:
 
 def _mapclean(args: argparse.Namespace) -> int:
     from vecloc.bench.mapclean import main
+
+    return main(args)
+
+
+def _mapbuild(args: argparse.Namespace) -> int:
+    from vecloc.bench.mapbuild import main
 
     return main(args)
