@@ -24,6 +24,21 @@ __all__ = ["register"]
 log = logging.getLogger(__name__)
 
 
+UNITS = ("mm", "cm", "m", "in", "ft")
+
+
+def map_options(args: argparse.Namespace) -> dict:
+    """The DXF options of ``--layers``, ``--exclude-layers`` and ``--units`` (as ``vecloc localize``)."""
+    out: dict = {}
+    if getattr(args, "layers", None):
+        out["layers"] = list(_layers(args.layers))
+    if getattr(args, "exclude_layers", None):
+        out["exclude_layers"] = list(_layers(args.exclude_layers))
+    if getattr(args, "units", None):
+        out["units"] = args.units
+    return out
+
+
 class ServeError(VeclocError):
     """Bad ``vecloc serve`` / ``vecloc export`` arguments."""
 
@@ -54,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
     p.add_argument("--map", dest="map_path", help="map file (DXF or JSON)")
     p.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
+    p.add_argument("--exclude-layers", nargs="+", default=None, help="DXF layers to leave out (names or patterns)")
+    p.add_argument("--units", choices=UNITS, default=None, help="DXF drawing units (overrides $INSUNITS)")
     p.add_argument(
         "--init",
         dest="init_pose",
@@ -100,6 +117,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--trial", choices=("corridor", "clean", "cluttered"), help="a simulated trial instead of a log")
     e.add_argument("--map", dest="map_path", help="map file (DXF or JSON); a trial brings its own")
     e.add_argument("--layers", nargs="+", help="DXF layers to use (names or glob patterns; spaces or commas)")
+    e.add_argument("--exclude-layers", nargs="+", default=None, help="DXF layers to leave out (names or patterns)")
+    e.add_argument("--units", choices=UNITS, default=None, help="DXF drawing units (overrides $INSUNITS)")
     e.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML)")
     e.add_argument("--out", required=True, help="output page, e.g. static/run.html (NAME.viser is written beside it)")
     e.add_argument(
@@ -171,12 +190,15 @@ def _serve(args: argparse.Namespace) -> int:
     if args.map_path:
         from vecloc.vmap import load_map
 
-        load_map(args.map_path, layers=layers)  # so does a map that is not one
+        opts = map_options(args) if args.map_path.lower().endswith(".dxf") else {}
+        load_map(args.map_path, **opts)  # so does a map that is not one
     cfg = DashboardConfig(
         host=args.host,
         port=args.port,
         map_path=args.map_path,
         map_layers=layers,
+        map_exclude_layers=_layers(args.exclude_layers),
+        map_units=args.units,
         log_path=args.log_path,
         trial=args.trial,
         max_scans=args.max_scans,
@@ -198,7 +220,7 @@ def _serve(args: argparse.Namespace) -> int:
         dash = Dashboard(cfg)
     except OSError as err:
         raise ServeError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
-    dash.start()
+    dash.start(wait=False)  # the page is up now and says what it is loading
     if args.port and dash.server.get_port() != args.port:
         log.warning("port %d is in use; the dashboard took the next free one, %d", args.port, dash.server.get_port())
     print(f"vecloc dashboard on {dash.url}  (Ctrl-C to stop)", flush=True)

@@ -156,6 +156,8 @@ def export_replay(
             raise OutputError(f"{p} exists; pass --force to replace it")
     if out_meta.exists() and not _is_sidecar(out_meta, out_html.name):
         raise OutputError(f"{out_meta} exists and is not the sidecar of an export; choose another page name")
+    if not out_html.parent.is_dir():  # as every other command: the folder is the user's to make
+        raise OutputError(f"the folder {out_html.parent} does not exist; create it first")
     try:
         out_html.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -170,7 +172,11 @@ def export_replay(
         raise OutputError(f"--every must be at least 1, got {every}")
     client = client_html()
 
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    from app.quiet import install_log_filters, silent
+
+    install_log_filters()
+    with silent():  # a private server: its address is nothing to open
+        server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         view = SceneView(server, chunk=64)
         odom = sources.odometry_in_map(scans, replay.start_pose)
@@ -212,7 +218,8 @@ def export_replay(
                 progress((k + 1) / n)
         recording = serializer.serialize()
     finally:
-        server.stop()
+        with silent():
+            server.stop()
     page = embed(client, recording, f"vecloc: {replay.name}")
     meta = {
         "name": out_html.stem,
@@ -277,6 +284,12 @@ def _no_path(text: str, files: list[Path]) -> str:
     return out
 
 
+def is_own_index(path: str | Path) -> bool:
+    """Whether ``path`` is an index page made by ``vecloc export`` (or absent)."""
+    p = Path(path)
+    return not p.exists() or "vecloc export" in p.read_text(errors="replace")
+
+
 def write_index(folder: str | Path) -> Path:
     """``index.html`` in ``folder``: a table of every run exported there (from the ``*.json`` sidecars)."""
     folder = Path(folder)
@@ -332,7 +345,7 @@ Made with <code>vecloc export</code> or the dashboard's <em>Export</em> button.<
 </body></html>
 """
     path = folder / "index.html"
-    if path.exists() and "vecloc export" not in path.read_text(errors="replace"):
+    if path.exists() and not is_own_index(path):
         log.warning("%s is not an index made by vecloc export; left as it is", path)
         return path
     _atomic_write(path, page)
@@ -346,7 +359,6 @@ def export_from_args(args) -> int:
         if value is not None and value < 1:
             raise OutputError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     params = load_params(args.params_path) if args.params_path else LocalizerParams()
-    layers = [name.strip() for item in args.layers for name in item.split(",") if name.strip()] if args.layers else None
     if args.trial and args.map_path:
         log.warning("--trial brings its own map; --map %s is not used", args.map_path)
     if args.trial:
@@ -360,7 +372,9 @@ def export_from_args(args) -> int:
         replay = sources.load_replay(args.log_path, init_pose=args.init_pose, stream=True)  # never held
     if args.map_path:
         p = Path(args.map_path)
-        vm = load_map(p, **({"layers": layers} if layers and p.suffix.lower() == ".dxf" else {}))
+        from app.commands import map_options
+
+        vm = load_map(p, **(map_options(args) if p.suffix.lower() == ".dxf" else {}))
     last = [-1]
 
     def progress(f: float) -> None:
@@ -383,6 +397,7 @@ def export_from_args(args) -> int:
     )
     print(
         f"\rexport: {res.n_frames} frames of {res.n_scans} scans ({res.duration_s:.1f} s) -> {res.html_path} "
-        f"({res.html_bytes / 1e6:.1f} MB), {res.viser_path.name}, index {res.index_path}"
+        f"({res.html_bytes / 1e6:.1f} MB), {res.viser_path.name}"
+        + (f", index {res.index_path}" if is_own_index(res.index_path) else f"; {res.index_path} left as it was")
     )
     return 0

@@ -154,6 +154,7 @@ class MapEditorPanel:
         self._import_name = ""
         self._import_path: str | None = None
         self.preview: VectorMap | None = None
+        self._import_outcome = ""  # what became of the last preview: applied or discarded
         self._nodes: dict[str, object] = {}
         self._last_matches: int | None = None
         self._build_gui(order)
@@ -468,6 +469,7 @@ class MapEditorPanel:
             self._refresh()
             raise
         self.preview = vm
+        self._import_outcome = ""
         self.last_message = f"preview of {self._import_name}: {len(vm)} vectors; Apply replaces the current map"
         self._refresh()
 
@@ -475,10 +477,16 @@ class MapEditorPanel:
         if self.preview is None:
             raise EditError("nothing to apply: preview a file first")
         vm, self.preview = self.preview, None
-        self._edit(lambda: self.editor.replace(vm, f"import {self._import_name}"))
+        self._import_outcome = f"applied: **{len(vm)} vectors** are the map now (Undo takes it back)"
+        try:
+            self._edit(lambda: self.editor.replace(vm, f"import {self._import_name}"))
+        except Exception:
+            self._import_outcome = ""
+            raise
 
     def _discard_preview(self) -> None:
         self.preview = None
+        self._import_outcome = "preview discarded"
         self.last_message = "preview discarded"
         self._refresh()
 
@@ -668,7 +676,7 @@ class MapEditorPanel:
         vm = self.preview
         src = self._import_name if self._import_path is None else self.workspace.shown(self._import_path)
         if vm is None:
-            self.gui_import_info.content = f"`{src}`: not read (see the notification)"
+            self.gui_import_info.content = f"`{src}`: " + (self._import_outcome or "not read (see the notification)")
             return
         x0, y0, x1, y1 = vm.bbox_m
         rep = vm.meta.get("dxf") or {}

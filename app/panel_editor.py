@@ -27,8 +27,15 @@ class EditorPanel:
         vm = self.dash.state.map
         if vm is not self._seen:
             self._seen = vm
-            if vm is not self.editor.editor.map:
-                self.editor.sync()
+            ed = self.editor
+            if vm is ed.editor.map:
+                return
+            if ed.editor.can_undo:
+                ed.sync()  # says that the history is gone
+            else:  # nothing to lose: follow quietly
+                ed.editor.reset(vm)
+                ed.preview = None
+                ed._guarded(ed._refresh)()
 
 
 def build(dash) -> EditorPanel:

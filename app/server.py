@@ -95,8 +95,12 @@ class Dashboard:
         self.policy = security.AccessPolicy(self.token, loopback)
         port = cfg.port or _free_port(cfg.host)
         security.expect(self.policy, port)
+        from app.quiet import install_log_filters, silent
+
+        install_log_filters()  # a port probe is one debug line, not a traceback
         try:
-            self.server = viser.ViserServer(host=cfg.host, port=port, label="vecloc", verbose=False)
+            with silent():  # viser's banner: `vecloc serve` prints the address to open (with its token)
+                self.server = viser.ViserServer(host=cfg.host, port=port, label="vecloc", verbose=False)
         except BaseException:
             security.release(self.policy)
             raise
@@ -474,7 +478,10 @@ class Dashboard:
         if self._thread is not None:
             self._thread.join(5.0)
         self.state.close()
-        self.server.stop()
+        from app.quiet import silent
+
+        with silent():
+            self.server.stop()
         security.release(self.policy)
 
     @property
