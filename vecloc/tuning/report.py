@@ -102,8 +102,8 @@ def report_md(res: Mapping) -> str:
             "",
             f"This run: {run['trials']} trials in {run['wall_s']:.0f} s on {run['workers']} worker(s) "
             f"({_f(run['trials_per_min'], 2)} trials/min); time outside the localizer: "
-            f"{_f(100 * run['overhead_per_trial'], 1)} % of each trial (start-up included), "
-            f"{_f(100 * run['overhead_in_worker'], 1)} % inside the workers.",
+            f"{_f(100 * run['overhead'], 1)} % of the workers' time (start-up, loading and idle included), "
+            f"{_f(100 * run['overhead_in_worker'], 1)} % of the trials' time inside the workers.",
         ]
     best = res.get("best")
     if best is None:

@@ -108,19 +108,40 @@ def quiet_optuna() -> None:
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
 
 
+def _sqlite_fast_commits(storage) -> None:
+    """A SQLite study in write-ahead-log mode without a sync per commit: a trial writes some 40
+    small transactions (each parameter, each attribute), which cost 10-20 ms each with a sync and
+    would eat into short trials. A killed process loses nothing committed (the log is in the file
+    system's cache); only a power cut may lose the last trials, which then run again."""
+    from sqlalchemy import event
+
+    def on_connect(dbapi_conn, _record) -> None:
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.close()
+
+    event.listen(storage.engine, "connect", on_connect)
+    storage.engine.dispose()  # connections opened while the tables were made: reopened with the pragmas
+
+
 def _storage(url: str, *, heartbeat_s: int, grace_s: int):
     import optuna
 
+    sqlite = url.startswith("sqlite")
     try:
-        return optuna.storages.RDBStorage(
+        storage = optuna.storages.RDBStorage(
             url,
-            engine_kwargs={"connect_args": {"timeout": 30}} if url.startswith("sqlite") else None,
+            engine_kwargs={"connect_args": {"timeout": 30}} if sqlite else None,
             heartbeat_interval=heartbeat_s,
             grace_period=grace_s,
             heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3),
         )
     except Exception as err:  # SQLAlchemy's errors: a bad URL, a missing driver, a server that does not answer
         raise TuneError(f"cannot open the study database {url}: {str(err).splitlines()[0]}") from err
+    if sqlite and ":memory:" not in url:
+        _sqlite_fast_commits(storage)
+    return storage
 
 
 def open_study(
@@ -150,6 +171,10 @@ def open_study(
         )
     except ValueError as err:  # directions differ from the stored study's
         raise TuneError(f"study {name!r} in {url} does not match: {err}") from err
+    n_before = len(study.get_trials(deepcopy=False))
+    if n_before and seed is not None:
+        # a resumed study must not draw the same random sets again: the seed moves on with the study
+        study.sampler = make_sampler(sampler, len(objectives), seed=seed + 7919 * n_before, n_trials=n_trials)
     attrs = study.user_attrs
     stored = StudyInfo(
         tuple(attrs.get("vecloc_objectives", ())), tuple(attrs.get("vecloc_space", ())), attrs.get("vecloc_sampler", "")
@@ -271,7 +296,6 @@ class RunStats:
 
     trials: int = 0
     wall_s: float = 0.0
-    driver_s: float = 0.0  # sum over trials of submit -> result, at the driver
     worker_s: float = 0.0  # sum of the trials' wall time inside the workers
     localizer_s: float = 0.0  # sum of the time inside Localizer.step
     startup_s: list[float] = field(default_factory=list)  # each worker's start-up and warm-up
@@ -294,12 +318,11 @@ class RunStats:
             "trials_per_min_after_first": 60.0 * (self.trials - 1) / span if self.trials > 1 and span > 0 else math.nan,
             "worker_startup_s": self.startup_s,
             "localizer_s": self.localizer_s,
-            # the share of each trial's time spent outside Localizer.step: inside the worker (set-up,
-            # scoring), at the driver (sending, start-up and warm-up included), and of the workers'
-            # whole time (idle while the driver asks and tells included)
+            # the share of the time spent outside Localizer.step: of the trials' time inside the
+            # workers (set-up, scoring), and of the workers' whole time from the start of the run
+            # (start-up, loading, warm-up, sending, idle while the driver asks and tells: all of it)
             "overhead_in_worker": share(self.localizer_s, self.worker_s),
-            "overhead_per_trial": share(self.localizer_s, self.driver_s),
-            "overhead_of_worker_time": share(self.localizer_s, self.capacity * self.wall_s),
+            "overhead": share(self.localizer_s, self.capacity * self.wall_s),
             "reclaimed_at_start": self.reclaimed,
             "interrupted": self.interrupted,
             "requeued_on_interrupt": self.requeued,
@@ -315,6 +338,7 @@ def _attrs(result: dict, objectives: Sequence[Objective]) -> dict:
         },
         "localizer_s": result["localizer_s"],
         "worker_s": result["worker_s"],
+        "worker_pid": result.get("pid"),
     }
     failed = {n: r["failed"] for n, r in per_case.items() if "failed" in r}
     if failed:
@@ -359,7 +383,7 @@ def run_study(
                 raise KeyboardInterrupt
             done, running, _ = done_count(study)
             foreign = running - len(pending)
-            if len(pending) < workers.capacity and done + running < n_trials:
+            if len(pending) < workers.capacity + workers.queue and done + running < n_trials:
                 trial = study.ask()
                 trial.set_user_attr("driver", me)
                 storage.record_heartbeat(trial._trial_id)
@@ -382,10 +406,9 @@ def run_study(
                     storage.record_heartbeat(trial._trial_id)
                 last_beat = now
             for number, result in results:
-                trial, t_sub = pending.pop(number)
+                trial, _ = pending.pop(number)
                 if stats.first_result_s is None:
                     stats.first_result_s = now - t_start
-                stats.driver_s += now - t_sub
                 stats.worker_s += result["worker_s"]
                 stats.localizer_s += result["localizer_s"]
                 if "startup_s" in result:
@@ -396,7 +419,6 @@ def run_study(
                 else:
                     for k, v in _attrs(result, objectives).items():
                         trial.set_user_attr(k, v)
-                    trial.set_user_attr("wall_s", now - t_sub)
                     values = objective_values(result["cases"], weights, objectives)
                     frozen = study.tell(trial, values)
                 stats.trials += 1

@@ -6,8 +6,9 @@ worker warms the localizer's compiled kernels up on a few scans before its first
 is then one call of :func:`evaluate` with ``{stage.name: value}``: nothing is read, compiled or
 sent again but the parameter values and the figures.
 
-All back-ends have the same small interface: ``capacity`` (trials at once), ``submit(key,
-values)``, ``wait(timeout_s)`` -> finished ``[(key, result)]``, ``close()``.
+All back-ends have the same small interface: ``capacity`` (trials at once), ``queue`` (trials
+handed out beyond that, so that a worker finds its next trial waiting while the driver tells and
+asks), ``submit(key, values)``, ``wait(timeout_s)`` -> finished ``[(key, result)]``, ``close()``.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ class InProcess:
     """Trials one after the other in this process (``--workers 0``: tests, debugging)."""
 
     capacity = 1
+    queue = 0
 
     def __init__(self, cases: Sequence[Case], base: LocalizerParams, *, budget_s: float | None = None) -> None:
         self.cases, self.base, self.budget_s = list(cases), base, budget_s
@@ -133,6 +135,7 @@ class LocalWorkers:
         if n < 1:
             raise TuneError(f"--workers must be >= 1 for worker processes, got {n}")
         self.capacity = n
+        self.queue = n
         self.startup_s = 0.0
         ctx = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(
@@ -217,15 +220,19 @@ class RayWorkers:
         if n is None:
             n = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.capacity = n
+        self.queue = n
         self.startup_s = 0.0
         ref = ray.put(list(cases))
         actor_cls = ray.remote(num_cpus=1)(_TuneActor)
         self._actors = [actor_cls.remote(ref, base, budget_s) for _ in range(n)]
-        self._idle = list(self._actors)
         self._refs: dict[Any, tuple[Any, Any]] = {}
 
     def submit(self, key, values: Mapping[str, Any]) -> None:
-        actor = self._idle.pop()
+        # to the actor with the fewest calls queued: an actor runs its calls one after the other
+        load = {id(a): 0 for a in self._actors}
+        for _, a in self._refs.values():
+            load[id(a)] += 1
+        actor = min(self._actors, key=lambda a: load[id(a)])
         self._refs[actor.evaluate.remote(dict(values))] = (key, actor)
 
     def wait(self, timeout_s: float | None = None) -> list[tuple[Any, dict]]:
@@ -236,8 +243,7 @@ class RayWorkers:
         ready, _ = ray.wait(list(self._refs), num_returns=1, timeout=timeout_s)
         out = []
         for ref in ready:
-            key, actor = self._refs.pop(ref)
-            self._idle.append(actor)
+            key, _ = self._refs.pop(ref)
             try:
                 out.append((key, ray.get(ref)))
             except ray.exceptions.RayError as err:

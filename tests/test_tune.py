@@ -1,0 +1,311 @@
+"""vecloc tune: the search space from the specs, the parameter file, the objectives, a small study
+on a short slice of a real log, resuming after kill -9, and a study run through a local Ray."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+
+from vecloc.errors import ParameterError
+from vecloc.params import LocalizerParams, field_specs, load_params
+from vecloc.tuning import (
+    CaseSpec,
+    TuneConfig,
+    TuneError,
+    build_space,
+    check_objectives,
+    load_case,
+    objective_values,
+    params_toml,
+    read_set_file,
+    run_case,
+    tune,
+)
+from vecloc.tuning.objectives import OBJECTIVES, PENALTY
+from vecloc.tuning.study import done_count
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+realdata = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
+MIT_SCANS = 250
+#: a trial whose localizer takes longer than this fails (sets that get lost search the map: slow)
+BUDGET_S = 3.0
+#: the tests' base set: no global search when lost, so a run does not depend on the CPU time it got
+#: (the relocalizer paces itself by it) and scores the same in every process
+BASE = LocalizerParams().replace("tracking", relocalize=False)
+
+
+def _mit(max_scans: int = MIT_SCANS) -> CaseSpec:
+    init = tuple(float(v) for v in (DATA / "real/mit-csail/init.txt").read_text().split(","))
+    return CaseSpec(
+        "mit-csail",
+        log=DATA / "carmen/mit-csail.clf",
+        map=DATA / "real/mit-csail/map.dxf",
+        relations=DATA / "carmen/mit-csail.relations",
+        truth=DATA / "real/mit-csail/keyframes.csv",
+        init=init,  # type: ignore[arg-type]
+        max_scans=max_scans,
+    )
+
+
+@pytest.fixture(scope="module")
+def mit_case():
+    if not DATA.is_dir():
+        pytest.skip("../shared/data is absent")
+    return load_case(_mit())
+
+
+# -- the space ---------------------------------------------------------------------------------------------
+def test_space_lies_inside_the_specs_and_holds_the_defaults():
+    specs = {f"{s.stage}.{s.name}": s for s in field_specs()}
+    for window in (3.0, None):
+        space = build_space(window=window)
+        assert len(space) >= 20
+        for d in space.dimensions:
+            s = specs[d.key]
+            assert s.min <= d.low < d.high <= s.max, d.key
+            assert d.low <= d.default <= d.high, d.key
+            assert d.unit == s.unit and d.kind is s.kind
+            if window is None and d.kind is not bool:
+                assert (d.low, d.high) == (s.min, s.max), d.key
+            if window is not None and d.default > 0 and d.kind is float:
+                assert d.high <= d.default * window * (1 + 1e-12) and d.low >= d.default / window * (1 - 1e-12)
+
+
+def test_space_is_conditional_and_samples_valid_sets():
+    space = build_space(["estimation.consensus*", "matching.max_distance_m", "tracking.relocalize*"], window=None)
+    on = space.suggest(optuna.trial.FixedTrial({"estimation.consensus_scans": 2, "estimation.consensus_m": 0.3,
+                                                 "estimation.consensus_rad": 0.1, "matching.max_distance_m": 0.5,
+                                                 "tracking.relocalize": False}))  # fmt: skip
+    assert on["estimation.consensus_m"] == 0.3
+    assert not any(k.startswith("tracking.relocalize_") for k in on)  # switched off: not sampled
+    off = space.suggest(optuna.trial.FixedTrial({"estimation.consensus_scans": 0, "matching.max_distance_m": 0.5,
+                                                  "tracking.relocalize": True, "tracking.relocalize_gain": 3.0,
+                                                  "tracking.relocalize_period_s": 1.0, "tracking.relocalize_margin": 0.3,
+                                                  "tracking.relocalize_confirm": 3, "tracking.relocalize_agree_m": 1.0,
+                                                  "tracking.relocalize_after_s": 2.0,
+                                                  "tracking.relocalize_cpu_share": 0.5}))  # fmt: skip
+    assert "estimation.consensus_m" not in off and off["tracking.relocalize_gain"] == 3.0
+    # random samples from the whole valid ranges always make a valid parameter set
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
+    for _ in range(50):
+        p = space.params(space.suggest(study.ask()))
+        assert isinstance(p, LocalizerParams)
+    with pytest.raises(ParameterError, match="no parameter matches"):
+        build_space(["matching.nonsense"])
+    with pytest.raises(ParameterError, match="must lie in"):
+        build_space(["matching.max_distance_m"], bounds={"matching.max_distance_m": (0.0, 9.0)})
+
+
+def test_parameter_file_reads_back_to_the_same_set(tmp_path):
+    space = build_space()
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    values = space.suggest(study.ask())
+    params = space.params(values)
+    path = tmp_path / "best.toml"
+    path.write_text(params_toml(params, tuned=values, header="a header\nsecond line"))
+    assert load_params(path) == params
+    text = path.read_text()
+    assert text.startswith("# a header\n# second line\n")
+    assert text.count("tuned, default") == len(values)
+
+
+def test_set_file_paths_are_relative_to_it(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "init.txt").write_text("1.5,-2,0.25\n")
+    f = tmp_path / "sub" / "set.toml"
+    f.write_text(
+        '[[log]]\nname = "a"\nlog = "a.clf"\nmap = "../m.dxf"\nrelations = "a.rel"\ninit = "init.txt"\nmax_scans = 10\n'
+        '[[log]]\nlog = "b.clf"\nmap = "m.json"\ninit = [1, 2, 3]\nweight = 2\n'
+        '[[world]]\nkind = "office"\nseed = 2\nratio = 0.7\n'
+    )
+    a, b, w = read_set_file(f)
+    assert a.log == tmp_path / "sub" / "a.clf" and a.map == tmp_path / "sub" / ".." / "m.dxf"
+    assert a.init == (1.5, -2.0, 0.25) and a.max_scans == 10 and a.truth is None
+    assert b.name == "b.clf" and b.init == (1.0, 2.0, 3.0) and b.weight == 2.0
+    assert w.world == ("office", 2, 0.7, 0.1)
+    check_objectives(["relation"], [a])
+    with pytest.raises(ParameterError, match="needs relations"):
+        check_objectives(["relation"], [a, b])
+    f.write_text('[[log]]\nlog = "a"\nmap = "m"\nspeed = 3\n')
+    with pytest.raises(ParameterError, match="unknown key"):
+        read_set_file(f)
+
+
+# -- objectives --------------------------------------------------------------------------------------------
+def test_objective_values_weigh_the_logs():
+    per = {
+        "a": {"relation": 0.02, "lost": 1, "localizer_s": 1.0, "scans_run": 100},
+        "b": {"relation": 0.05, "lost": 3, "localizer_s": 3.0, "scans_run": 100},
+    }
+    objs = check_objectives(["relation", "lost", "time"], [])
+    rel, lost, t = objective_values(per, {"a": 1.0, "b": 3.0}, objs)
+    assert rel == pytest.approx((0.02 + 3 * 0.05) / 4)
+    assert lost == pytest.approx(1 + 3 * 3)
+    assert t == pytest.approx(4.0 / 200 * 1e3)
+
+
+@realdata
+def test_run_case_scores_the_defaults_and_penalises_a_failed_run(mit_case):
+    from vecloc.evaluation import evaluate
+    from vecloc.localizer import Localizer
+
+    r = run_case(mit_case, LocalizerParams())
+    assert r["scans_run"] == MIT_SCANS and "failed" not in r
+    # the same figures as scoring the localizer's own trajectory with vecloc.evaluation
+    loc = Localizer(mit_case.map, None, init_pose=mit_case.init)
+    res = [loc.step(s) for s in mit_case.scans]
+    ev = evaluate(np.array([x.t for x in res]), np.array([x.pose for x in res]), relations=mit_case.relations).relations
+    assert r["relation"] == pytest.approx(float(ev.trans_error_m.mean()), rel=1e-9)
+    assert 0.0 < r["relation"] < 0.1 and r["lost"] == 0 and 0.0 <= r["inside3sigma"] <= 1.0
+    assert r["localizer_s"] <= r["run_s"]
+    cut = run_case(mit_case, LocalizerParams(), budget_s=1e-6)
+    assert cut["scans_run"] == 1 and "time budget" in cut["failed"]
+    assert cut["relation"] == PENALTY["relation"] and cut["inside3sigma"] == 0.0
+    assert cut["lost"] == len(mit_case.truth[0])
+
+
+# -- a small study -----------------------------------------------------------------------------------------
+@realdata
+def test_small_study_beats_or_keeps_the_defaults_and_continues_from_the_database(tmp_path, mit_case):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    cfg = TuneConfig(
+        cases=(_mit(),),
+        storage=url,
+        n_trials=6,
+        workers=0,
+        objectives=("relation", "lost"),
+        budget_s=BUDGET_S,
+        base=BASE,
+    )
+    seen = []
+    res = tune(cfg, cases=[mit_case], on_trial=lambda t, st: seen.append(t.number))
+    assert seen == list(range(6))
+    assert res["study"]["complete"] == 6 and res["run"]["trials"] == 6
+    study = optuna.load_study(study_name=cfg.study_name, storage=url)
+    first = {t.number: (t.params, t.values) for t in study.trials}
+    defaults = study.trials[0]
+    assert defaults.user_attrs["defaults"] and defaults.params == build_space(base=BASE).defaults()
+    # the chosen set is on the Pareto front, and no other trial dominates it
+    best = res["best"]
+    assert best["number"] in {p["number"] for p in res["pareto"]}
+    for t in study.trials:
+        assert not (t.values[0] < best["values"][0] and t.values[1] <= best["values"][1])
+    assert res["figures_cases"]["mit-csail"]["defaults"]["relation"] == pytest.approx(defaults.values[0])
+    assert set(res["importance"]) == {"relation", "lost"}
+    for shares in res["importance"].values():
+        assert all(v >= 0 for v in shares.values()) and math.isclose(sum(shares.values()), 1.0, rel_tol=1e-6)
+    # the same job with more trials asked for continues: earlier trials untouched, none repeated
+    res2 = tune(TuneConfig(**{**cfg.__dict__, "n_trials": 9}), cases=[mit_case])
+    assert res2["run"]["trials"] == 3
+    study = optuna.load_study(study_name=cfg.study_name, storage=url)
+    assert done_count(study) == (9, 0, 0)
+    assert {t.number: (t.params, t.values) for t in study.trials if t.number < 6} == first
+    # a study made for other objectives is refused, not mixed
+    with pytest.raises(TuneError, match="other settings"):
+        tune(TuneConfig(**{**cfg.__dict__, "objectives": ("keyframe", "lost")}), cases=[mit_case])
+
+
+# -- resume after kill -9 ----------------------------------------------------------------------------------
+@realdata
+def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
+    n = 10
+    cmd = [
+        sys.executable, "-m", "vecloc.cli", "tune",
+        "--map", str(DATA / "real/mit-csail/map.dxf"), "--log", str(DATA / "carmen/mit-csail.clf"),
+        "--relations", str(DATA / "carmen/mit-csail.relations"),
+        f"--init={(DATA / 'real/mit-csail/init.txt').read_text().strip()}",
+        "--max-scans", "200", "--trials", str(n), "--workers", "1", "--trial-budget", str(BUDGET_S),
+        "--params", str(tmp_path / "base.toml"), "--out", str(tmp_path / "best.toml"),
+    ]  # fmt: skip
+    (tmp_path / "base.toml").write_text("[tracking]\nrelocalize = false\n")
+    url = f"sqlite:///{tmp_path / 'best.study.db'}"
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    study = None
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            time.sleep(0.2)
+            if (tmp_path / "best.study.db").exists():
+                try:
+                    study = optuna.load_study(study_name="vecloc-tune", storage=url)
+                    done, running, _ = done_count(study)
+                except Exception:
+                    continue  # the database is being created
+                if done >= 3 and running:
+                    break
+        else:
+            pytest.fail("the study did not get going in 60 s")
+        os.kill(proc.pid, signal.SIGKILL)  # no clean-up runs: the trial in progress stays RUNNING
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = {t.number: (t.params, t.values) for t in study.get_trials() if t.state.name == "COMPLETE"}
+    running = [t for t in study.get_trials() if t.state.name == "RUNNING"]
+    assert len(before) >= 3 and 1 <= len(running) <= 2  # the trial in progress and the one queued
+    assert not (tmp_path / "best.toml").exists()
+    # the worker process ends by itself once its driver is gone
+    worker = study.get_trials()[0].user_attrs.get("worker_pid")
+    if worker:
+        for _ in range(50):
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail(f"worker {worker} outlived its killed driver")
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    study = optuna.load_study(study_name="vecloc-tune", storage=url)
+    trials = study.get_trials()
+    complete = [t for t in trials if t.state.name == "COMPLETE"]
+    failed = [t for t in trials if t.state.name == "FAIL"]
+    assert len(complete) == n  # counted from the database: none lost
+    assert {t.number: (t.params, t.values) for t in complete if t.number in before} == before  # none redone
+    assert sorted(t.number for t in failed) == sorted(t.number for t in running)
+    for r in running:  # each trial the kill interrupted: run again once, with the same set
+        retries = [t for t in complete if t.system_attrs.get("failed_trial") == r.number]
+        assert len(retries) == 1 and retries[0].params == r.params
+    assert len({tuple(sorted(t.params.items())) for t in complete}) == n  # no set evaluated twice
+    assert load_params(tmp_path / "best.toml").tracking.relocalize is False  # the base set's value kept
+    assert "trials" in again.stdout and "wrote" in again.stdout
+
+
+# -- Ray -----------------------------------------------------------------------------------------------------
+@realdata
+def test_study_through_a_local_ray_cluster(tmp_path, mit_case):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=256 * 2**20, log_to_driver=False)
+    try:
+        url = f"sqlite:///{tmp_path / 'ray.db'}"
+        cfg = TuneConfig(cases=(_mit(),), storage=url, n_trials=5, workers=2, ray="auto", budget_s=BUDGET_S, base=BASE)
+        res = tune(cfg, cases=[mit_case])
+    finally:
+        ray.shutdown()
+    assert res["run"]["workers"] == 2 and res["study"]["complete"] == 5
+    study = optuna.load_study(study_name=cfg.study_name, storage=url)
+    pids = {t.user_attrs["worker_pid"] for t in study.trials}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2  # evaluated by the Ray actors
+    # the actors score exactly as this process does
+    d = study.trials[0]
+    assert d.user_attrs["defaults"]
+    assert d.values[0] == pytest.approx(run_case(mit_case, BASE)["relation"], rel=1e-9)
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    from vecloc.cli import main
+
+    assert main(["tune", "--log", "x.clf", "--trials", "3", "--out", str(tmp_path / "b.toml")]) == 1
+    (tmp_path / "b.toml").write_text("")
+    assert main(["tune", "--set", "s.toml", "--trials", "3", "--out", str(tmp_path / "b.toml")]) == 1
+    assert OBJECTIVES["inside3sigma"].direction == "maximize"
