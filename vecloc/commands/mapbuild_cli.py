@@ -31,6 +31,22 @@ def register(msub: argparse._SubParsersAction) -> None:
     b.add_argument("--force", action="store_true", help="overwrite the output file")
     b.set_defaults(func=_build)
 
+    c = msub.add_parser(
+        "check", help="map vectors never seen where they should be visible, and walls seen that the map lacks"
+    )
+    c.add_argument("--map", type=Path, required=True, help="the map (CAD plan) to check (.dxf or .json)")
+    c.add_argument("--log", type=Path, required=True, help="log of a run through the building")
+    c.add_argument(
+        "--est", type=Path, default=None, help="trusted poses: localize CSV (ok rows) or TUM; else the log's"
+    )
+    c.add_argument(
+        "--out-dxf", type=Path, default=None, help="write layers CHECK_MISSING and CHECK_UNMAPPED (LINEs, m)"
+    )
+    c.add_argument("--params", type=Path, default=None, help="parameter file: segmentation and the laser's mount/beams")
+    c.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    c.add_argument("--force", action="store_true", help="overwrite --out-dxf")
+    c.set_defaults(func=_check)
+
 
 def _check_out(out: Path, inputs: list[Path | None], force: bool) -> None:
     if out.suffix.lower() not in (".dxf", ".json"):
@@ -92,4 +108,45 @@ def _build(args: argparse.Namespace) -> int:
         print(f"  dropped: ... {len(summary['dropped']) - 5} more (see --json)")
     if args.out.suffix.lower() == ".dxf" and s["dropped"]:
         print(f"  localize on it with --exclude-layers {mapbuild.LAYER_DROPPED}")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from vecloc.mapcheck import check_map_from_log
+    from vecloc.params import LocalizerParams, load_params
+    from vecloc.vmap import load_map, save_map
+
+    if args.out_dxf is not None:
+        if args.out_dxf.suffix.lower() != ".dxf":
+            raise MapError(f"--out-dxf {args.out_dxf}: give a .dxf file")
+        _check_out(args.out_dxf, [args.map, args.log, args.est, args.params], args.force)
+    params = load_params(args.params) if args.params else LocalizerParams()
+    vm = load_map(args.map)
+    res = check_map_from_log(vm, args.log, est_path=args.est, segmentation=params.segmentation)
+    if args.out_dxf is not None:
+        save_map(res.to_vector_map(), args.out_dxf, overwrite=args.force)
+    if args.json:
+        json.dump(res.to_dict(), sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return 0
+    s = res.stats
+    print(
+        f"{args.map} against {args.log} ({s['scans']} scans): {s['missing']} map vector(s) never seen where they "
+        f"should be visible, {s['unmapped']} wall(s) seen that the map lacks; {s['map_vectors_judged']} of "
+        f"{s['map_vectors']} map vectors in sight, {s['map_vectors_out_of_sight']} never in sight"
+    )
+    for m in res.missing:
+        x1, y1, x2, y2 = m["segment_m"]
+        print(
+            f"  missing: vector {m['index']} ({x1:.2f}, {y1:.2f}) -> ({x2:.2f}, {y2:.2f}) on {m['layer']}: "
+            f"{m['confirmed_beams']} of {m['expected_beams']} beams from {m['scans']} scans saw it"
+        )
+    for u in res.unmapped:
+        x1, y1, x2, y2 = u["segment_m"]
+        print(
+            f"  unmapped: ({x1:.2f}, {y1:.2f}) -> ({x2:.2f}, {y2:.2f}), {u['length_m']:.2f} m, seen from "
+            f"{u['views']} poses, sigma {u['sigma_m'] * 100:.1f} cm"
+        )
+    if args.out_dxf is not None:
+        print(f"wrote {args.out_dxf} (layers CHECK_MISSING, CHECK_UNMAPPED)")
     return 0
