@@ -425,7 +425,8 @@ def process_scan(
     if math.hypot(corr[0], corr[1]) > lim_m or abs(wrap_angle(corr[2])) > lim_rad:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "correction too large")
     pose, cov, d = _fuse(pose_pred, cov_pred, est.pose, est.cov, est.observable)
-    if ep.gate_sigma > 0 and d > ep.gate_sigma:
+    gate = ep.point_fallback_gate_sigma if from_points and ep.point_fallback_gate_sigma > 0 else ep.gate_sigma
+    if gate > 0 and d > gate:
         return result(Status.REJECTED, pose_pred, cov_pred, est, f"innovation {d:.1f} sigma")
     # the map must explain the scan at the corrected pose at least as well as at the prediction:
     # wrong pairs (a cabinet's face matched to the wall behind it) move the scan off its walls

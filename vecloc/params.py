@@ -223,6 +223,15 @@ class EstimationParams(_Validated):
     point_fallback_share: float = _p(
         0.6, "1", 0.0, 1.0, "and only when at least this share of the scan's points pair up with the map", 0.01
     )
+    point_fallback_gate_sigma: float = _p(
+        0.0,
+        "sigma",
+        0.0,
+        100.0,
+        "a correction from points is refused beyond this innovation (points fit a wrong pose more easily than "
+        "vectors; 0: the gate_sigma of the vectors)",
+        0.1,
+    )
     model_sigma_xy_m: float = _p(
         0.02,
         "m",
