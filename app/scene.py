@@ -400,11 +400,15 @@ class SceneView:
         or the default for new ones)."""
         x0, y0, x1, y1 = self.map_bbox
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-        span = max(x1 - x0, y1 - y0, 2.0)
+        span = 1.1 * max(x1 - x0, y1 - y0, 2.0)
         if around_xy is not None and pose_known(around_xy):  # no pose yet (global): the whole map
             cx, cy = float(around_xy[0]), float(around_xy[1])
             span = span_m or 16.0
-        h = 0.62 * span / math.tan(math.radians(75.0) / 2)
+        # ``span`` across the narrower side of the canvas (viser's default field of view: 75 deg)
+        fov, aspect = math.radians(75.0), 1.0
+        if client is not None and client.camera.image_height > 0:
+            fov, aspect = float(client.camera.fov), float(client.camera.aspect)
+        h = 0.5 * span / (math.tan(0.5 * fov) * min(aspect, 1.0))
         cams = [client.camera] if client is not None else [self.server.initial_camera]
         for cam in cams:
             if client is not None:
