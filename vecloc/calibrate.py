@@ -101,8 +101,8 @@ class Calibration:
         if abs(self.beam_step_rad - self.beam_step_logged_rad) > 1e-7:
             seg |= {"beam_step_rad": self.beam_step_rad, "beam_first_rad": self.beam_first_rad}
         return {
-            "segmentation": {k: round(v, 7) for k, v in seg.items()},
-            "motion": {"odom_time_offset_s": round(self.odom_time_offset_s, 4)},
+            "segmentation": {k: round(float(v), 7) for k, v in seg.items()},
+            "motion": {"odom_time_offset_s": round(float(self.odom_time_offset_s), 4)},
         }
 
 
@@ -181,7 +181,11 @@ def track_sensor(
             pose = np.asarray(compose(pose, relative(prev_odom, o)))
         prev_odom = o
         pts = scan_points_xy(scan, sp.min_range_m, min(sp.max_range_m, params.max_range_m))
-        pose, r, _ = register_scan(pts, _near_segments(vm, pose, params.max_range_m), pose, params)
+        reg, r, n_in = register_scan(pts, _near_segments(vm, pose, params.max_range_m), pose, params)
+        if math.isfinite(r) and n_in >= 0.5 * min(pts.shape[0], params.max_points):
+            pose = reg
+        else:
+            r = math.nan  # too little of the scan on the map: keep the prediction, leave the scan out
         t.append(float(scan.t))
         poses.append(pose.copy())
         odom.append(o if o is not None else (math.nan,) * 3)
