@@ -65,9 +65,53 @@ def test_index_lists_every_run_and_skips_stray_json(trial, tmp_path):
 
 def test_export_command(tmp_path, capsys):
     out = tmp_path / "static" / "trial.html"
+    # a missing folder is refused, as every other command does
+    assert main(["export", "--trial", "clean", "--max-scans", "30", "--out", str(out)]) == 1
+    assert "does not exist" in capsys.readouterr().err and not out.parent.exists()
+    out.parent.mkdir()
+    (out.parent / "index.html").write_text("<html>someone's own page</html>")
     assert main(["export", "--trial", "clean", "--max-scans", "30", "--out", str(out)]) == 0
     assert out.is_file() and out.with_suffix(".viser").is_file()
-    assert "30 frames of 30 scans" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "30 frames of 30 scans" in printed
+    # no viser banner (nothing to open), and the foreign index is not called the export's index
+    assert "HTTP" not in printed and "Websocket" not in printed and "Server stopped" not in printed
+    assert "index.html left as it was" in printed and ", index " not in printed
+    assert (out.parent / "index.html").read_text() == "<html>someone's own page</html>"
     assert main(["export", "--trial", "clean", "--max-scans", "30", "--out", str(out)]) == 1
     assert "exists" in capsys.readouterr().err
     assert main(["export", "--log", str(tmp_path / "missing.clf"), "--out", str(out)]) == 1
+
+
+def test_serve_and_export_take_units_and_exclude_layers():
+    import argparse
+
+    from app.commands import map_options, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    for cmd in ("serve", "export"):
+        extra = ["--trial", "clean", "--out", "x.html"] if cmd == "export" else []
+        args = parser.parse_args([cmd, *extra, "--units", "in", "--exclude-layers", "FURN*,TEXT", "--layers", "A"])
+        assert map_options(args) == {"layers": ["A"], "exclude_layers": ["FURN*", "TEXT"], "units": "in"}
+
+
+def test_a_port_probe_is_one_quiet_line(caplog):
+    """A plain TCP connection to the dashboard's port: no traceback, one debug line at most."""
+    import logging
+    import socket
+    import time
+
+    from app.server import Dashboard, DashboardConfig
+
+    d = Dashboard(DashboardConfig(port=0, trial="clean", max_scans=20, paused=True))
+    try:
+        with caplog.at_level(logging.DEBUG, logger="websockets"):
+            with socket.create_connection(("127.0.0.1", d.server.get_port())) as s:
+                s.sendall(b"hello\r\n\r\n")
+            time.sleep(0.5)
+        noisy = [r for r in caplog.records if r.name.startswith("websockets") and r.levelno >= logging.INFO]
+        assert noisy == [] and not any(r.exc_info for r in caplog.records)
+        assert any("not a browser" in r.getMessage() for r in caplog.records)
+    finally:
+        d.stop()
