@@ -155,11 +155,27 @@ def _real(data: Path, out: Path, log) -> dict:
             "relation_gain": gain,
             "target_met": bool(gain >= TARGET_GAIN),
         }
-        _figure(built, ref_map, out / "figures" / f"{name}-built.png", name)
+        _figure(built, ref_map, out / "figures" / f"{name}-built.png", name, _scan_points(data / corrected, sp))
     return res
 
 
-def _figure(built, ref_map, path: Path, title: str) -> None:
+def _scan_points(log_path: Path, sp) -> np.ndarray:
+    """The corrected log's scan points in the map frame (every scan at its own pose)."""
+    from vecloc.calibrate import apply_sensor_params
+    from vecloc.logs import ScanStream
+    from vecloc.scan import scan_points_xy
+
+    out = []
+    with ScanStream(log_path) as stream:
+        for scan in stream:
+            x, y, th = scan.odom_pose
+            pts = scan_points_xy(apply_sensor_params(scan, sp), sp.min_range_m, 30.0)
+            c, s = math.cos(th), math.sin(th)
+            out.append(pts @ np.array([[c, s], [-s, c]]) + (x, y))
+    return np.vstack(out)
+
+
+def _figure(built, ref_map, path: Path, title: str, points_xy: np.ndarray | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,13 +185,18 @@ def _figure(built, ref_map, path: Path, title: str) -> None:
     from vecloc.mapbuild import KIND_DROPPED
 
     fig, ax = plt.subplots(figsize=(9, 9))
+    if points_xy is not None:
+        ax.scatter(points_xy[:, 0], points_xy[:, 1], s=0.2, c="#909090", linewidths=0)
     ax.add_collection(LineCollection(ref_map.segments.reshape(-1, 2, 2), colors="#e08080", linewidths=3, alpha=0.5))
     for kind, colour in ((KIND_DROPPED, "#d0b000"), (1, "#2060d0"), (0, "black")):
         seg = built.segments[built.kind == kind]
         ax.add_collection(LineCollection(seg.reshape(-1, 2, 2), colors=colour, linewidths=0.9))
     ax.autoscale()
     ax.set_aspect("equal")
-    ax.set_title(f"{title}: built walls (black), furniture (blue), dropped (yellow); reference map (red)")
+    ax.set_title(
+        f"{title}: built walls (black), furniture (blue), dropped (yellow); reference map (red); scans (grey)",
+        fontsize=9,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
