@@ -217,3 +217,38 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
     finally:
         dash.stop()
     return 0
+
+
+def first_frame(args: tuple[str, ...] = ("--paused",)) -> float:
+    """Seconds from starting ``vecloc serve`` to its first meaningful frame (a status line with a
+    scan) in headless Chromium; printed with the time the page was first served."""
+    import re
+    import subprocess
+    import sys
+
+    from playwright.sync_api import sync_playwright
+
+    port = free_port()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = b.new_page()
+        t0 = time.monotonic()
+        cmd = [sys.executable, "-m", "vecloc.cli", "serve", "--port", str(port), *args]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            while True:
+                try:
+                    page.goto(f"http://127.0.0.1:{port}/", timeout=2000)
+                    break
+                except Exception:
+                    time.sleep(0.05)
+            t_page = time.monotonic() - t0
+            while not re.search(r"scan \d+ / \d+", page.inner_text("body")):
+                page.wait_for_timeout(50)
+            t = time.monotonic() - t0
+            print(f"page served {t_page:.2f} s, first meaningful frame {t:.2f} s after `vecloc serve {' '.join(args)}`")
+        finally:
+            proc.terminate()
+            proc.wait(10)
+            b.close()
+    return t
