@@ -458,8 +458,14 @@ class MapBuilder:
         cs = np.vstack([np.zeros(5), np.cumsum(np.column_stack([x, y, x * x, y * y, x * y]), axis=0)])
         first, last = vec.first_index, vec.last_index + 1
         sums = np.column_stack([(last - first).astype(np.float64), cs[last] - cs[first]])
+        return self.add_pieces(a_w, b_w, sums, float(scan.t), pose[:2])
+
+    def add_pieces(self, a_w: np.ndarray, b_w: np.ndarray, sums: np.ndarray, t_s: float, view_xy) -> int:
+        """Fuse pieces seen from one pose: start and end points (K, 2) in the map frame, free space on
+        the left, and the sums (K, 6) ``n, sx, sy, sxx, syy, sxy`` of each piece's points (map frame)."""
         scan_id = self.scans_used
-        for k in range(len(vec)):
+        pose = (float(view_xy[0]), float(view_xy[1]))
+        for k in range(a_w.shape[0]):
             a, b = a_w[k].tolist(), b_w[k].tolist()
             length = math.hypot(b[0] - a[0], b[1] - a[1])
             if length <= 1e-9:
@@ -467,11 +473,11 @@ class MapBuilder:
             d = ((b[0] - a[0]) / length, (b[1] - a[1]) / length)
             w = self._walls.match(a, b, d)
             if w < 0:
-                self._walls.new(a, b, sums[k], scan_id, float(scan.t), pose[:2])
+                self._walls.new(a, b, sums[k], scan_id, t_s, pose)
             else:
-                self._walls.add(w, a, b, sums[k], scan_id, float(scan.t), pose[:2])
+                self._walls.add(w, a, b, sums[k], scan_id, t_s, pose)
             self.pieces += 1
-        return len(vec)
+        return a_w.shape[0]
 
     def _merge_walls(self) -> int:
         """Merge walls on one line that overlap or touch; returns how many were absorbed."""
