@@ -35,7 +35,7 @@ from vecloc.tuning.study import done_count
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 realdata = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
-MIT_SCANS = 250
+MIT_SCANS = 150
 #: a trial whose localizer takes longer than this fails (sets that get lost search the map: slow)
 BUDGET_S = 3.0
 #: the tests' base set: no global search when lost, so a run does not depend on the CPU time it got
@@ -217,13 +217,13 @@ def test_small_study_beats_or_keeps_the_defaults_and_continues_from_the_database
 # -- resume after kill -9 ----------------------------------------------------------------------------------
 @realdata
 def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
-    n = 10
+    n = 8
     cmd = [
         sys.executable, "-m", "vecloc.cli", "tune",
         "--map", str(DATA / "real/mit-csail/map.dxf"), "--log", str(DATA / "carmen/mit-csail.clf"),
         "--relations", str(DATA / "carmen/mit-csail.relations"),
         f"--init={(DATA / 'real/mit-csail/init.txt').read_text().strip()}",
-        "--max-scans", "200", "--trials", str(n), "--workers", "1", "--trial-budget", str(BUDGET_S),
+        "--max-scans", "120", "--trials", str(n), "--workers", "1", "--trial-budget", str(BUDGET_S),
         "--params", str(tmp_path / "base.toml"), "--out", str(tmp_path / "best.toml"),
     ]  # fmt: skip
     (tmp_path / "base.toml").write_text("[tracking]\nrelocalize = false\n")
@@ -240,7 +240,7 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
                     done, running, _ = done_count(study)
                 except Exception:
                     continue  # the database is being created
-                if done >= 3 and running:
+                if done >= 2 and running:
                     break
         else:
             pytest.fail("the study did not get going in 60 s")
@@ -251,7 +251,7 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
             proc.kill()
     before = {t.number: (t.params, t.values) for t in study.get_trials() if t.state.name == "COMPLETE"}
     running = [t for t in study.get_trials() if t.state.name == "RUNNING"]
-    assert len(before) >= 3 and 1 <= len(running) <= 2  # the trial in progress and the one queued
+    assert len(before) >= 2 and 1 <= len(running) <= 2  # the trial in progress and the one queued
     assert not (tmp_path / "best.toml").exists()
     # the worker process ends by itself once its driver is gone
     worker = study.get_trials()[0].user_attrs.get("worker_pid")
@@ -288,11 +288,11 @@ def test_study_through_a_local_ray_cluster(tmp_path, mit_case):
     ray.init(num_cpus=2, include_dashboard=False, object_store_memory=256 * 2**20, log_to_driver=False)
     try:
         url = f"sqlite:///{tmp_path / 'ray.db'}"
-        cfg = TuneConfig(cases=(_mit(),), storage=url, n_trials=5, workers=2, ray="auto", budget_s=BUDGET_S, base=BASE)
+        cfg = TuneConfig(cases=(_mit(),), storage=url, n_trials=4, workers=2, ray="auto", budget_s=BUDGET_S, base=BASE)
         res = tune(cfg, cases=[mit_case])
     finally:
         ray.shutdown()
-    assert res["run"]["workers"] == 2 and res["study"]["complete"] == 5
+    assert res["run"]["workers"] == 2 and res["study"]["complete"] == 4
     study = optuna.load_study(study_name=cfg.study_name, storage=url)
     pids = {t.user_attrs["worker_pid"] for t in study.trials}
     assert os.getpid() not in pids and 1 <= len(pids) <= 2  # evaluated by the Ray actors

@@ -97,6 +97,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     glb.add_argument("--force", action="store_true", help="overwrite results.json and report.md in --out")
     glb.set_defaults(func=_global)
 
+    tn = bsub.add_parser(
+        "tune", help="vecloc tune: trials/min with local workers and Ray, overhead, and whether tuned sets generalize"
+    )
+    tn.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, studies/)")
+    tn.add_argument("--data", type=Path, default=None, help="data folder (default: ../shared/data from here)")
+    tn.add_argument("--parts", nargs="+", choices=("throughput", "real", "sim"), default=None, help="default: all")
+    tn.add_argument("--trials", type=int, default=30, help="trials per real-log study (default 30)")
+    tn.add_argument("--sim-trials", type=int, default=30, help="trials of the simulated-suite study (default 30)")
+    tn.add_argument("--throughput-trials", type=int, default=30, help="trials per throughput run (default 30)")
+    tn.add_argument("--no-ray", action="store_true", help="local workers only")
+    tn.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    tn.set_defaults(func=_tune)
+
     for name, quick in (("quick", True), ("paper", False)):
         q = bsub.add_parser(name, help=("small" if quick else "full") + " reproduction of the paper's experiments")
         q.add_argument("--out", type=Path, required=True, help="output directory (results.json, report.md, figures)")
@@ -181,5 +194,11 @@ def _mapclean(args: argparse.Namespace) -> int:
 
 def _mapbuild(args: argparse.Namespace) -> int:
     from vecloc.bench.mapbuild import main
+
+    return main(args)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from vecloc.bench.tune import main
 
     return main(args)

@@ -104,7 +104,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--params", type=Path, default=None, help="base parameter file: defaults of the search")
     s.add_argument(
-        "--trial-budget", type=float, default=None, metavar="S", help="a run over S s of localizer time fails"
+        "--trial-budget",
+        type=float,
+        default=None,
+        metavar="S",
+        help="a run over S s of localizer time on a log fails (default: 5 times the defaults' time there)",
     )
     r = p.add_argument_group("running")
     r.add_argument("--workers", type=_count, default=None, help="worker processes (default: one per core; 0: here)")

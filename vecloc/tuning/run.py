@@ -13,6 +13,7 @@ from vecloc.tuning.cases import Case, CaseSpec, load_cases
 from vecloc.tuning.objectives import check_objectives
 from vecloc.tuning.space import DEFAULT_WINDOW, SearchSpace, build_space
 from vecloc.tuning.study import (
+    BUDGET_FACTOR,
     GRACE_S,
     HEARTBEAT_S,
     best_trial,
@@ -44,7 +45,8 @@ class TuneConfig:
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     base: LocalizerParams = field(default_factory=LocalizerParams)
     holdout: tuple[CaseSpec, ...] = ()
-    budget_s: float | None = None
+    budget_s: float | None = None  # fixed localizer time budget per log [s]; None: BUDGET_FACTOR x the defaults'
+    budget_factor: float | None = BUDGET_FACTOR
     importance: str = "ped-anova"
     heartbeat_s: int = HEARTBEAT_S
     grace_s: int = GRACE_S
@@ -178,6 +180,7 @@ def tune(
             grace_s=config.grace_s,
             on_trial=on_trial,
             should_stop=should_stop,
+            budget_factor=None if config.budget_s is not None else config.budget_factor,
         )
     summary = study_summary(study, space, objectives, importance=config.importance)
     best = summary["best"]

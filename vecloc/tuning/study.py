@@ -290,6 +290,24 @@ def done_count(study) -> tuple[int, int, int]:
 
 
 # -- the driver loop -----------------------------------------------------------------------------------
+#: a run that takes this many times the defaults' localizer time on a log is stopped, but never
+#: before BUDGET_FLOOR_S [s]
+BUDGET_FACTOR = 5.0
+BUDGET_FLOOR_S = 5.0
+
+
+def _budgets(study, factor: float) -> dict[str, float] | None:
+    """Per log: ``factor`` x the defaults' localizer time there (at least BUDGET_FLOOR_S), or None
+    while the defaults' trial is not done."""
+    from optuna.trial import TrialState
+
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        if t.user_attrs.get("defaults") and "failed" not in t.user_attrs:
+            cases = t.user_attrs.get("cases") or {}
+            return {n: max(BUDGET_FLOOR_S, factor * float(c.get("localizer_s", 0.0))) for n, c in cases.items()}
+    return None
+
+
 @dataclass
 class RunStats:
     """What one run of the driver did: trials finished, wall time, and where the time went."""
@@ -359,12 +377,16 @@ def run_study(
     grace_s: float = GRACE_S,
     on_trial: Callable[[Any, RunStats], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    budget_factor: float | None = BUDGET_FACTOR,
 ) -> RunStats:
     """Run the study until ``n_trials`` trials are finished in the database (see the module doc).
 
     The first trial of a new study is the base parameter set (the defaults), so the report always
     compares with it. ``on_trial(frozen_trial, stats)`` is called after each trial is told;
-    ``should_stop()`` ends the run early (a dashboard's Stop), trials in progress queued again."""
+    ``should_stop()`` ends the run early (a dashboard's Stop), trials in progress queued again.
+    ``budget_factor``: once the defaults' trial is done, a run that takes this many times its
+    localizer time on a log (at least BUDGET_FLOOR_S) is stopped and penalised (a set that gets lost
+    searches the whole map, slowly); None: only the workers' own budget."""
     from optuna.trial import TrialState
 
     stats = RunStats(capacity=workers.capacity)
@@ -374,6 +396,7 @@ def run_study(
     weights = weights or {}
     me = _me()
     pending: dict[int, tuple[Any, float]] = {}  # trial number -> (trial, time submitted)
+    budgets: dict[str, float] | None = None
     t_start = time.perf_counter()
     last_beat = 0.0
     storage = study._storage
@@ -389,7 +412,11 @@ def run_study(
                 storage.record_heartbeat(trial._trial_id)
                 values = space.suggest(trial)
                 pending[trial.number] = (trial, time.perf_counter())
-                workers.submit(trial.number, values)
+                if budgets is None and budget_factor is not None:
+                    budgets = _budgets(study, budget_factor)
+                    if budgets:
+                        study.set_user_attr("vecloc_budgets_s", budgets)
+                workers.submit(trial.number, values, budgets)
                 continue
             if not pending:
                 if done >= n_trials:

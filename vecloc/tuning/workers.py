@@ -8,7 +8,7 @@ sent again but the parameter values and the figures.
 
 All back-ends have the same small interface: ``capacity`` (trials at once), ``queue`` (trials
 handed out beyond that, so that a worker finds its next trial waiting while the driver tells and
-asks), ``submit(key, values)``, ``wait(timeout_s)`` -> finished ``[(key, result)]``, ``close()``.
+asks), ``submit(key, values, budgets)``, ``wait(timeout_s)`` -> finished ``[(key, result)]``, ``close()``.
 """
 
 from __future__ import annotations
@@ -55,17 +55,25 @@ def warm_up(cases: Sequence[Case], base: LocalizerParams) -> float:
 
 
 def evaluate(
-    cases: Sequence[Case], base: LocalizerParams, values: Mapping[str, Any], *, budget_s: float | None = None
+    cases: Sequence[Case],
+    base: LocalizerParams,
+    values: Mapping[str, Any],
+    *,
+    budget_s: float | Mapping[str, float] | None = None,
 ) -> dict:
     """One trial: ``base`` with ``values`` over every case. Returns ``{"cases": {name: figures},
     "worker_s": wall time of the call, "localizer_s": time inside Localizer.step, "pid"}``;
-    ``invalid`` instead of ``cases`` when the values do not make a valid parameter set."""
+    ``invalid`` instead of ``cases`` when the values do not make a valid parameter set.
+    ``budget_s``: the localizer time a run may take [s], for every case or per case name."""
     t0 = time.perf_counter()
     try:
         params = apply_values(base, values)
     except VeclocError as err:
         return {"invalid": str(err), "worker_s": time.perf_counter() - t0, "localizer_s": 0.0, "pid": os.getpid()}
-    per_case = {c.name: run_case(c, params, budget_s=budget_s) for c in cases}
+    per_case = {
+        c.name: run_case(c, params, budget_s=budget_s.get(c.name) if isinstance(budget_s, Mapping) else budget_s)
+        for c in cases
+    }
     return {
         "cases": per_case,
         "worker_s": time.perf_counter() - t0,
@@ -84,16 +92,16 @@ class InProcess:
     def __init__(self, cases: Sequence[Case], base: LocalizerParams, *, budget_s: float | None = None) -> None:
         self.cases, self.base, self.budget_s = list(cases), base, budget_s
         self.startup_s = warm_up(self.cases, base)
-        self._queue: list[tuple[Any, Mapping[str, Any]]] = []
+        self._queue: list[tuple[Any, Mapping[str, Any], Any]] = []
 
-    def submit(self, key, values: Mapping[str, Any]) -> None:
-        self._queue.append((key, values))
+    def submit(self, key, values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> None:
+        self._queue.append((key, values, budgets))
 
     def wait(self, timeout_s: float | None = None) -> list[tuple[Any, dict]]:
         if not self._queue:
             return []
-        key, values = self._queue.pop(0)
-        return [(key, evaluate(self.cases, self.base, values, budget_s=self.budget_s))]
+        key, values, budgets = self._queue.pop(0)
+        return [(key, evaluate(self.cases, self.base, values, budget_s=budgets or self.budget_s))]
 
     def close(self) -> None:
         self._queue.clear()
@@ -120,8 +128,8 @@ def _init_worker(cases: list[Case], base: LocalizerParams, budget_s: float | Non
     _W["reported"] = False
 
 
-def _evaluate_in_worker(values: Mapping[str, Any]) -> dict:
-    out = evaluate(_W["cases"], _W["base"], values, budget_s=_W["budget_s"])
+def _evaluate_in_worker(values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> dict:
+    out = evaluate(_W["cases"], _W["base"], values, budget_s=budgets or _W["budget_s"])
     if not _W["reported"]:
         out["startup_s"] = _W["startup_s"]  # once per worker: its warm-up, for the overhead figures
         _W["reported"] = True
@@ -143,8 +151,8 @@ class LocalWorkers:
         )
         self._futures: dict[Future, Any] = {}
 
-    def submit(self, key, values: Mapping[str, Any]) -> None:
-        self._futures[self._pool.submit(_evaluate_in_worker, dict(values))] = key
+    def submit(self, key, values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> None:
+        self._futures[self._pool.submit(_evaluate_in_worker, dict(values), budgets)] = key
 
     def wait(self, timeout_s: float | None = None) -> list[tuple[Any, dict]]:
         if not self._futures:
@@ -181,8 +189,8 @@ class _TuneActor:
         self.startup_s = warm_up(cases, base) + (time.perf_counter() - t0)
         self.reported = False
 
-    def evaluate(self, values: dict) -> dict:
-        out = evaluate(self.cases, self.base, values, budget_s=self.budget_s)
+    def evaluate(self, values: dict, budgets: dict | None = None) -> dict:
+        out = evaluate(self.cases, self.base, values, budget_s=budgets or self.budget_s)
         if not self.reported:
             out["startup_s"] = self.startup_s
             self.reported = True
@@ -227,13 +235,13 @@ class RayWorkers:
         self._actors = [actor_cls.remote(ref, base, budget_s) for _ in range(n)]
         self._refs: dict[Any, tuple[Any, Any]] = {}
 
-    def submit(self, key, values: Mapping[str, Any]) -> None:
+    def submit(self, key, values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> None:
         # to the actor with the fewest calls queued: an actor runs its calls one after the other
         load = {id(a): 0 for a in self._actors}
         for _, a in self._refs.values():
             load[id(a)] += 1
         actor = min(self._actors, key=lambda a: load[id(a)])
-        self._refs[actor.evaluate.remote(dict(values))] = (key, actor)
+        self._refs[actor.evaluate.remote(dict(values), dict(budgets) if budgets else None)] = (key, actor)
 
     def wait(self, timeout_s: float | None = None) -> list[tuple[Any, dict]]:
         import ray
