@@ -8,6 +8,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from vecloc.errors import ParameterError
 from vecloc.params import LocalizerParams
 from vecloc.tuning.cases import Case, CaseSpec, load_cases
 from vecloc.tuning.objectives import check_objectives
@@ -140,7 +141,8 @@ def tune(
     ``study``, ``objectives``, ``space``, ``run`` (this run's figures), ``best``, ``pareto``,
     ``importance``, figures of the defaults and the chosen set per log (``figures_cases``, and
     ``figures_holdout`` on the held-out logs), and ``best_params`` (the chosen LocalizerParams)."""
-    objectives = check_objectives(config.objectives or default_objectives(config.cases), config.cases)
+    judged = list(cases) if cases is not None else list(config.cases)  # loaded cases carry their truth
+    objectives = check_objectives(config.objectives or default_objectives(judged), judged)
     if config.holdout:
         check_objectives([o.name for o in objectives], config.holdout)
     space = build_space(config.space, window=config.window, base=config.base, bounds=config.bounds)
@@ -157,6 +159,8 @@ def tune(
     )
     done, _, _ = done_count(study)
     run_stats = None
+    if cases is not None and not config.cases and not cases:
+        raise ParameterError("nothing to tune on: no case given")
     if done < config.n_trials:
         if cases is None:
             log(f"loading {len(config.cases)} log(s)")
@@ -194,7 +198,8 @@ def tune(
         },
         "objectives": [{"name": o.name, "direction": o.direction, "unit": o.unit, "doc": o.doc} for o in objectives],
         "space": space.describe(),
-        "cases": [c.describe() for c in config.cases],
+        "cases": [c.describe() for c in config.cases]
+        or [c.spec.describe() if c.spec is not None else {"name": c.name} for c in cases or ()],
         "holdout_cases": [c.describe() for c in config.holdout],
         "run": run_stats.summary() if run_stats is not None else None,
         "best": best,
