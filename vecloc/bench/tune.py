@@ -24,6 +24,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from vecloc.atomic import AtomicFile
 from vecloc.bench.machine import commit, machine_info
@@ -72,42 +73,47 @@ def _fresh(path: Path) -> str:
     return f"sqlite:///{path}"
 
 
-def _throughput(data: Path, studies: Path, n_trials: int, *, ray_too: bool) -> dict:
+def _throughput(data: Path, studies: Path, n_trials: int, *, ray_too: bool, repeats: int = 2) -> dict:
+    """Each back-end ``repeats`` times, alternating 1 and 2 workers (a load that comes and goes on the
+    shared machine then hits both); the best run of each counts, as timeit takes the fastest."""
     from vecloc.tuning import TuneConfig, load_case, tune
     from vecloc.tuning.workers import ray_connect
 
     spec = _ref(data, "mit-csail")
     case = load_case(spec)
-    runs: dict[str, dict] = {}
-    modes = [("local", 1), ("local", 2)] + ([("ray", 1), ("ray", 2)] if ray_too else [])
-    for backend, k in modes:
+    tries: dict[str, list[dict]] = {}
+    errors: dict[str, str] = {}
+    backends = ["local"] + (["ray"] if ray_too else [])
+    for backend in backends:
         if backend == "ray":
             try:
                 ray_connect("local", num_cpus=2)
             except Exception as err:  # Ray missing or not starting: the local figures stand alone
-                runs[f"ray-{k}"] = {"error": str(err)}
+                errors["ray-1"] = errors["ray-2"] = str(err)
                 continue
-        name = f"{backend}-{k}"
-        cfg = TuneConfig(
-            cases=(spec,),
-            storage=_fresh(studies / f"throughput-{name}.db"),
-            study_name=name,
-            n_trials=n_trials,
-            sampler="random",  # the same sets in the same order for every back-end
-            seed=1,
-            workers=k,
-            ray="local" if backend == "ray" else None,
-            base=THROUGHPUT_BASE,
-        )
-        load_before = _load()
-        _log(f"throughput: {name}, {n_trials} trials on mit-csail (load {load_before})")
-        res = tune(cfg, cases=[case])
-        runs[name] = res["run"] | {"load_before": load_before, "load_after": _load()}
-        _log(
-            f"throughput: {name}: {runs[name]['trials_per_min']:.1f} trials/min "
-            f"({runs[name]['trials_per_min_after_first']:.1f} after the first), overhead "
-            f"{100 * runs[name]['overhead']:.1f} %"
-        )
+        for rep in range(repeats):
+            for k in (1, 2):
+                name = f"{backend}-{k}"
+                cfg = TuneConfig(
+                    cases=(spec,),
+                    storage=_fresh(studies / f"throughput-{name}.db"),
+                    study_name=name,
+                    n_trials=n_trials,
+                    sampler="random",  # the same sets in the same order for every back-end
+                    seed=1,
+                    workers=k,
+                    ray="local" if backend == "ray" else None,
+                    base=THROUGHPUT_BASE,
+                )
+                load_before = _load()
+                _log(f"throughput: {name} ({rep + 1}/{repeats}), {n_trials} trials on mit-csail (load {load_before})")
+                res = tune(cfg, cases=[case])
+                r = res["run"] | {"load_before": load_before, "load_after": _load()}
+                tries.setdefault(name, []).append(r)
+                _log(
+                    f"throughput: {name}: {r['trials_per_min']:.1f} trials/min "
+                    f"({r['trials_per_min_after_first']:.1f} after the first), overhead {100 * r['overhead']:.1f} %"
+                )
     if ray_too:
         import contextlib
 
@@ -115,6 +121,10 @@ def _throughput(data: Path, studies: Path, n_trials: int, *, ray_too: bool) -> d
             import ray
 
             ray.shutdown()
+    runs: dict[str, dict] = {n: {"error": e} for n, e in errors.items()}
+    for name, rs in tries.items():
+        best = max(rs, key=lambda r: r["trials_per_min"])
+        runs[name] = best | {"all_trials_per_min": [r["trials_per_min"] for r in rs]}
 
     def ratio(a: str, b: str, key: str) -> float:
         ra, rb = runs.get(a, {}), runs.get(b, {})
@@ -125,6 +135,7 @@ def _throughput(data: Path, studies: Path, n_trials: int, *, ray_too: bool) -> d
     return {
         "log": str(spec.log),
         "trials": n_trials,
+        "repeats": repeats,
         "runs": runs,
         "local_speedup": ratio("local-2", "local-1", "trials_per_min"),
         "local_speedup_after_first": ratio("local-2", "local-1", "trials_per_min_after_first"),
@@ -149,7 +160,9 @@ def _quality(cfg_cases, holdout, studies: Path, name: str, n_trials: int, object
     load_before = _load()
     _log(f"{name}: {n_trials} trials on {', '.join(c.name for c in cfg_cases)} (load {load_before})")
     res = tune(cfg, log=_log)
-    out = {k: res.get(k) for k in ("study", "run", "best", "importance", "figures_cases", "figures_holdout")}
+    out: dict[str, Any] = {
+        k: res.get(k) for k in ("study", "run", "best", "importance", "figures_cases", "figures_holdout")
+    }
     out["load_before"], out["load_after"] = load_before, _load()
     out["objective"] = objective
 
@@ -195,21 +208,25 @@ def _report(res: dict) -> str:
             "## Throughput and overhead",
             "",
             f"The same {tp['trials']} parameter sets (seeded random sampler, default space; global search when "
-            f"lost switched off, so every trial costs about the same) on `{tp['log']}`.",
+            f"lost switched off, so every trial costs about the same) on `{tp['log']}`; each back-end run "
+            f"{tp.get('repeats', 1)} times, 1 and 2 workers in turn, the fastest run shown (all runs' trials/min "
+            "in the last column).",
             "",
             "| back-end | trials | wall [s] | trials/min | after the first | start-up per worker [s] | outside the "
-            "localizer: of the workers' time / inside the trials | load before -> after |",
-            "|---|---|---|---|---|---|---|---|",
+            "localizer: of the workers' time / inside the trials | load before -> after | all runs [trials/min] |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in tp["runs"].items():
             if "error" in r:
-                lines.append(f"| {name} | {r['error']} | | | | | | |")
+                lines.append(f"| {name} | {r['error']} | | | | | | | |")
                 continue
             st = ", ".join(f"{v:.1f}" for v in r["worker_startup_s"])
             lines.append(
                 f"| {name} | {r['trials']} | {r['wall_s']:.1f} | {r['trials_per_min']:.1f} | "
                 f"{r['trials_per_min_after_first']:.1f} | {st} | {100 * r['overhead']:.1f} % / "
-                f"{100 * r['overhead_in_worker']:.2f} % | {r['load_before']} -> {r['load_after']} |"
+                f"{100 * r['overhead_in_worker']:.2f} % | {r['load_before']} -> {r['load_after']} | "
+                + ", ".join(f"{v:.1f}" for v in r.get("all_trials_per_min", []))
+                + " |"
             )
         lines += [
             "",
@@ -326,7 +343,11 @@ def main(args: argparse.Namespace) -> int:
     res: dict = {"machine": machine_info(), "commit": commit(), "parts": list(parts), "targets_def": TARGETS}
     if "throughput" in parts:
         res["throughput"] = _throughput(
-            data, studies, int(args.throughput_trials), ray_too=not getattr(args, "no_ray", False)
+            data,
+            studies,
+            int(args.throughput_trials),
+            ray_too=not getattr(args, "no_ray", False),
+            repeats=int(getattr(args, "repeats", 2)),
         )
     if "real" in parts:
         aces, mit = _ref(data, "aces"), _ref(data, "mit-csail")

@@ -106,6 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     tn.add_argument("--trials", type=int, default=30, help="trials per real-log study (default 30)")
     tn.add_argument("--sim-trials", type=int, default=30, help="trials of the simulated-suite study (default 30)")
     tn.add_argument("--throughput-trials", type=int, default=30, help="trials per throughput run (default 30)")
+    tn.add_argument("--repeats", type=int, default=2, help="throughput runs per back-end and worker count")
     tn.add_argument("--no-ray", action="store_true", help="local workers only")
     tn.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
     tn.set_defaults(func=_tune)

@@ -152,17 +152,17 @@ def run_case(case: Case, params, *, budget_s: float | None = None) -> dict:
             lost_m=LOST_M,
         )
         if ev.relations is not None:
-            r = ev.relations
-            out["relation"] = float(r.trans_error_m.mean()) if r.n_used else math.nan
-            out["relation_rot"] = float(r.rot_error_deg.mean()) if r.n_used else math.nan
-            out["relations_used"] = r.n_used
+            rel = ev.relations
+            out["relation"] = float(rel.trans_error_m.mean()) if rel.n_used else math.nan
+            out["relation_rot"] = float(rel.rot_error_deg.mean()) if rel.n_used else math.nan
+            out["relations_used"] = rel.n_used
             if n_bad and case.relations is not None:
                 # the relations a complete trajectory would use: judged on the times alone
                 full = evaluate(t, np.nan_to_num(poses), relations=case.relations).relations
                 assert full is not None
-                if r.n_used < MIN_RELATION_COVERAGE * full.n_used:
-                    failed = f"relations cover {r.n_used} of {full.n_used} (poses missing)"
-            if r.n_used == 0:
+                if rel.n_used < MIN_RELATION_COVERAGE * full.n_used:
+                    failed = f"relations cover {rel.n_used} of {full.n_used} (poses missing)"
+            if rel.n_used == 0:
                 failed = "no relation pairs up with the trajectory"
         if ev.absolute is not None:
             a = ev.absolute

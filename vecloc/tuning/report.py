@@ -24,12 +24,13 @@ def _toml_value(v) -> str:
     return text if any(c in text for c in ".e") else text + ".0"
 
 
-def params_toml(params: LocalizerParams, *, tuned: Mapping[str, Any] = (), header: str = "") -> str:
+def params_toml(params: LocalizerParams, *, tuned: Mapping[str, Any] | None = None, header: str = "") -> str:
     """A complete parameter file (every stage, every field) that ``load_params`` / ``vecloc localize
     --params`` read back to ``params``; tuned fields are marked with their default and unit."""
     from vecloc.params import LocalizerParams as _P
 
     defaults = _P()
+    tuned = tuned or {}
     lines = [f"# {line}" if line else "#" for line in header.splitlines()] if header else []
     stage = None
     for s in field_specs():
@@ -48,7 +49,7 @@ def write_params_toml(
     params: LocalizerParams,
     path: str | os.PathLike[str],
     *,
-    tuned: Mapping[str, Any] = (),
+    tuned: Mapping[str, Any] | None = None,
     header: str = "",
     overwrite: bool = False,
 ) -> None:

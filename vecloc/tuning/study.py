@@ -163,7 +163,7 @@ def open_study(
     quiet_optuna()
     storage = _storage(url, heartbeat_s=heartbeat_s, grace_s=grace_s)
     info = StudyInfo(tuple(o.name for o in objectives), tuple(space.keys), sampler)
-    directions = [o.direction for o in objectives]
+    directions: list[Any] = [o.direction for o in objectives]
     smp = make_sampler(sampler, len(objectives), seed=seed, n_trials=n_trials)
     try:
         study = optuna.create_study(
@@ -480,6 +480,13 @@ def best_trial(study, objectives: Sequence[Objective]):
     return min(pool, key=lambda t: (*(s * v for s, v in zip(sign, t.values)), t.number))
 
 
+def _target(i: int, sign: float) -> Callable[[Any], float]:
+    def target(t) -> float:
+        return sign * float(t.values[i])
+
+    return target
+
+
 def param_importances(study, objectives: Sequence[Objective], *, evaluator: str = "ped-anova") -> dict:
     """Which parameters matter, per objective: ``optuna.importance.get_param_importances`` with
     PED-ANOVA (default: no extra dependency, judges by the top trials, so penalised runs do not
@@ -491,6 +498,7 @@ def param_importances(study, objectives: Sequence[Objective], *, evaluator: str 
     n = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
     if n < 4:
         return {"error": f"{n} complete trials: too few to judge importance"}
+    ev: Any
     if evaluator == "fanova":
         ev = optuna.importance.FanovaImportanceEvaluator(seed=0)
     elif evaluator == "ped-anova":
@@ -503,9 +511,7 @@ def param_importances(study, objectives: Sequence[Objective], *, evaluator: str 
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                imp = optuna.importance.get_param_importances(
-                    study, evaluator=ev, target=lambda t, i=i, sign=sign: sign * t.values[i]
-                )
+                imp = optuna.importance.get_param_importances(study, evaluator=ev, target=_target(i, sign))
         except (ImportError, ValueError, RuntimeError) as err:
             return {"error": f"{type(err).__name__}: {str(err).splitlines()[0]}"}
         out[o.name] = {k: float(v) for k, v in imp.items()}

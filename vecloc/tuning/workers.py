@@ -231,8 +231,8 @@ class RayWorkers:
         self.queue = n
         self.startup_s = 0.0
         ref = ray.put(list(cases))
-        actor_cls = ray.remote(num_cpus=1)(_TuneActor)
-        self._actors = [actor_cls.remote(ref, base, budget_s) for _ in range(n)]
+        actor_cls: Any = ray.remote(num_cpus=1)(_TuneActor)
+        self._actors: list[Any] = [actor_cls.remote(ref, base, budget_s) for _ in range(n)]
         self._refs: dict[Any, tuple[Any, Any]] = {}
 
     def submit(self, key, values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> None:
