@@ -511,6 +511,8 @@ class Localizer:
         self._last_t: float | None = None  # time of the last estimate
         self._pending: _Pending | None = None
         self._last_accept_t: float | None = None
+        self._lost_since: float | None = None  # when the pose was last found lost
+        self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
@@ -541,9 +543,11 @@ class Localizer:
         self._last_t = None
         self._pending = None
         self._last_accept_t = None
+        self._lost_since = None
         self._typical_explained = math.nan
         self._prev_vectors = None
         self._twists.clear()
+        self._jumped = True  # the pose was set, not moved: no velocity from it
 
     def start_global(self) -> None:
         """Forget the pose: the next scans go to global localization until one hypothesis wins
@@ -686,7 +690,8 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
-        if scan.odom_pose is None and prev_pose is not None and prev_t is not None and scan.t > prev_t:
+        jumped, self._jumped = self._jumped, False
+        if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
             if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
                 inc = se2_log(relative(prev_pose, res.pose))
                 self._twists.append((float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t)))
@@ -768,6 +773,10 @@ class Localizer:
         if accepted and not too_uncertain and not (health < tp.lost_min_health):
             self.lost = False
         elif too_uncertain or unexplained:
+            if not self.lost:
+                # lost since the last accepted correction (unexplained) or since now (too uncertain:
+                # corrections along parallel walls go on being accepted)
+                self._lost_since = self._last_accept_t if unexplained else res.t
             self.lost = True
         if self.lost and not accepted:
             why = "pose too uncertain" if too_uncertain else "the map explains too little of the scans"
@@ -793,11 +802,11 @@ class Localizer:
         self._reloc_best = None
         self._reloc_count = 0
 
-    def _global_update(self, scan: Scan, odom):
+    def _global_update(self, scan: Scan, odom, poses=()):
         """One scan of evidence for the global localizer, with the odometry since its last one."""
         delta = None if odom is None or self._reloc_odom is None else relative(self._reloc_odom, odom)
         t0 = time.perf_counter()
-        result = self._global_tracker().update(scan, delta)
+        result = self._global_tracker().update(scan, delta, poses=poses)
         self._reloc_cost_s = time.perf_counter() - t0
         self._reloc_running = True
         self._reloc_odom = odom
@@ -863,7 +872,11 @@ class Localizer:
         wait = max(tp.relocalize_period_s, self._reloc_cost_s / max(tp.relocalize_cpu_share, 1e-3))
         if self._reloc_t is not None and res.t - self._reloc_t < wait:
             return res
-        g = self._global_update(scan, self._odom_now)
+        # without odometry the tracker's own motion (from the scans) carries the hypotheses: its
+        # pose drifts along a corridor, but its increments between two searches are good
+        odom = self._odom_now if self._odom_now is not None else tuple(float(v) for v in res.pose)
+        # the tracked pose is one of the hypotheses: a winner must beat it on the same scans
+        g = self._global_update(scan, odom, poses=(res.pose,))
         best = g.best
         # a lost alarm can be false (a stretch the map lacks, people in front of the scanner): the
         # winner must explain the scans clearly better than the tracked pose does, on consecutive
@@ -884,7 +897,8 @@ class Localizer:
         else:
             self._reloc_count = 1 if ok else 0
         self._reloc_best = (np.asarray(best.pose, np.float64).copy(), res.pose.copy()) if ok else None
-        lost_for = res.t - (self._last_accept_t if self._last_accept_t is not None else res.t)
+        since = self._lost_since if self._lost_since is not None else self._last_accept_t
+        lost_for = res.t - (since if since is not None else res.t)
         if not ok or self._reloc_count < tp.relocalize_confirm or lost_for < tp.relocalize_after_s:
             return res
         cov = self._adopt(best, res.t, self._odom_now)

@@ -122,7 +122,9 @@ class GlobalTracker:
     def hypotheses(self) -> tuple[Hypothesis, ...]:
         return self._result(GlobalStatus.NONE, 0.0, None).hypotheses
 
-    def update(self, scan: Scan, odom_delta=None) -> GlobalResult:
+    def update(self, scan: Scan, odom_delta=None, *, poses=()) -> GlobalResult:
+        """One more scan of evidence. ``poses``: poses (x, y, theta) to follow as hypotheses besides
+        those the search finds (a tracker's own pose: it then competes on the same evidence)."""
         gp = self.params
         md = self._md
         sd = prepare_scan(scan, gp, self._segmentation)
@@ -148,6 +150,24 @@ class GlobalTracker:
         cands, stats = search(sd, md)
         new = [c for c in cands if not any(same_pose(c.pose, t.pose, gp) for t in carried)]
         for c in new[: gp.max_new_per_scan]:
+            carried.append(self._newcomer(c, first_gate, w))
+        for p in poses:
+            p = np.asarray(p, np.float64)
+            if p.shape != (3,) or not np.isfinite(p).all() or any(same_pose(p, t.pose, gp) for t in carried):
+                continue
+            c = candidate_at(sd, md, p, first_gate, slide=False)
+            if c is None:
+                sc = score_points(sd, md, p)
+                c = Candidate(
+                    p,
+                    np.diag([gp.sigma_floor_xy_m**2] * 2 + [gp.sigma_floor_theta_rad**2]),
+                    sc.log_likelihood,
+                    sc.explained_fraction,
+                    sc.through_fraction,
+                    0,
+                    True,
+                    0.0,
+                )
             carried.append(self._newcomer(c, first_gate, w))
         # 3. merge hypotheses that converged, drop the hopeless ones
         self._tracks = self._prune(carried)
