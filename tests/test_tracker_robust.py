@@ -168,3 +168,22 @@ def test_real_log_mit_csail_is_never_lost_and_honest():
     assert ab["position_error_m"]["mean"] <= 0.05
     assert ab["inside_3sigma"]["all"] >= 0.90
     assert re["trans_error_m"]["mean"] <= 0.04 and re["rot_error_deg"]["mean"] <= 1.0
+
+
+def test_a_kidnapped_bare_scanner_comes_back_and_stays(long_run):
+    """Without odometry the relocalized jump must not be taken as a velocity (the pose would fly
+    off at tens of m/s after it), and the scans' own motion carries the hypotheses."""
+    t_lift = float(
+        np.interp(17.5, np.cumsum(np.r_[0, np.hypot(*np.diff(long_run.truth_xyt[:, :2], axis=0).T)]), long_run.times_s)
+    )
+    kr = kidnap(long_run, [(t_lift, 5.0)])
+    run, ev = without_odometry(kr.run), kr.kidnaps[0]
+    loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
+    res = [loc.step(s) for s in run.scans[: ev.index_put_down + 600]]
+    err = _errors(run, res)
+    k0 = ev.index_put_down
+    assert err[k0 - 1] < 0.05 and err[k0] > 2.0
+    assert any("relocalized" in r.reason for r in res[k0:])
+    back = next(k for k in range(k0, len(res)) if err[k:].max() < 0.3)
+    assert run.times_s[back] - run.times_s[k0] <= 10.0
+    assert err[-100:].max() < 0.05
