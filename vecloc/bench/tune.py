@@ -5,8 +5,9 @@
   processes and by 1 and 2 Ray actors on a local Ray; trials per minute over the whole run (start-up
   included) and after the first result, and the share of the workers' time spent outside
   ``Localizer.step`` (start-up, loading, warm-up, sending, scoring, idle while the driver asks).
-- ``real``: tuned on aces with its relations (objective: relation error), the chosen set scored on
-  mit-csail; and the reverse. Figures of the defaults and of the chosen set on both logs.
+- ``real``: tuned on aces (its first 3,000 of 7,374 scans) with its relations (objective: relation
+  error), the chosen set scored on mit-csail; and the reverse (tuned on the whole mit-csail log,
+  scored on the whole aces log). Figures of the defaults and of the chosen set on both logs.
 - ``sim``: tuned on four worlds of the simulated suite (``vecloc bench robustness``: one of each
   kind, seeds 0), scored on four others (seeds 1), 1,500 scans each, objective: keyframe (truth)
   error.
@@ -43,6 +44,10 @@ TARGETS = {
 #: throughput runs: no global search when lost, so that a trial's cost is the tracking's, not the
 #: relocalizer's (which paces itself by the log's duration and would make the trials' costs differ by 30x)
 THROUGHPUT_BASE = LocalizerParams().replace("tracking", relocalize=False)
+#: aces is tuned on its first scans (a trial on the whole log takes 10-50 s here); it is held out whole
+ACES_TUNE_SCANS = 3000
+#: quality studies: a run 2.5 times slower than the defaults' is stopped (a set that gets lost)
+QUALITY_BUDGET_FACTOR = 2.5
 SIM_SCANS = 1500
 SIM_TUNE = (("office", 0, 0.15), ("corridor", 0, 0.70), ("hall", 0, 0.15), ("openplan", 0, 0.70))
 SIM_TEST = (("office", 1, 0.70), ("corridor", 1, 0.15), ("hall", 1, 0.70), ("openplan", 1, 0.15))
@@ -59,12 +64,14 @@ def _log(msg: str) -> None:
     print(f"bench: {msg}", file=sys.stderr, flush=True)
 
 
-def _ref(data: Path, name: str):
+def _ref(data: Path, name: str, max_scans: int | None = None):
     from vecloc.bench.real import find_reference_sets
     from vecloc.tuning import CaseSpec
 
     ref = find_reference_sets(data, [name])[0]
-    return CaseSpec(name, log=ref.log, map=ref.map, relations=ref.relations, truth=ref.keyframes, init=ref.init)
+    return CaseSpec(
+        name, log=ref.log, map=ref.map, relations=ref.relations, truth=ref.keyframes, init=ref.init, max_scans=max_scans
+    )
 
 
 def _fresh(path: Path) -> str:
@@ -156,6 +163,7 @@ def _quality(cfg_cases, holdout, studies: Path, name: str, n_trials: int, object
         objectives=(objective,),
         workers=2,
         seed=0,
+        budget_factor=QUALITY_BUDGET_FACTOR,
     )
     load_before = _load()
     _log(f"{name}: {n_trials} trials on {', '.join(c.name for c in cfg_cases)} (load {load_before})")
@@ -350,9 +358,9 @@ def main(args: argparse.Namespace) -> int:
             repeats=int(getattr(args, "repeats", 2)),
         )
     if "real" in parts:
-        aces, mit = _ref(data, "aces"), _ref(data, "mit-csail")
+        aces_part, aces, mit = _ref(data, "aces", ACES_TUNE_SCANS), _ref(data, "aces"), _ref(data, "mit-csail")
         n = int(args.trials)
-        res["aces_to_mit"] = _quality([aces], [mit], studies, "aces-to-mit", n, "relation")
+        res["aces_to_mit"] = _quality([aces_part], [mit], studies, "aces-to-mit", n, "relation")
         res["mit_to_aces"] = _quality([mit], [aces], studies, "mit-to-aces", n, "relation")
     if "sim" in parts:
         tune_w = [world_spec(k, s, r, max_scans=SIM_SCANS) for k, s, r in SIM_TUNE]
