@@ -249,7 +249,12 @@ def run(args: argparse.Namespace) -> int:
             status=lambda: _status(t0, done, args.trials, state),
         )
         next(state["bar"], None)  # primed: each trial told draws the next count
-    res = tune(config, on_trial=on_trial, log=log)
+    try:
+        res = tune(config, on_trial=on_trial, log=log)
+    except KeyboardInterrupt:
+        print(file=sys.stderr)
+        log(f"stopped; the study is kept in {storage}: the same command continues it")
+        raise
     if res["best"] is None:
         raise ParameterError("no trial completed; nothing to write")
     header = (

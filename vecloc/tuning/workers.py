@@ -168,11 +168,13 @@ class LocalWorkers:
         return out
 
     def close(self) -> None:
+        # a trial in progress is not waited for: the study retries it when resumed. The workers go
+        # first, then the pool: a worker still starting would otherwise find its pipe closed
         procs = list(getattr(self._pool, "_processes", {}).values())
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # a trial in progress is not waited for: the study retries it when resumed
+        for p in procs:
             with contextlib.suppress(Exception):
                 p.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)
         for p in procs:
             with contextlib.suppress(Exception):
                 p.join(5.0)
