@@ -221,14 +221,18 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
 
 def first_frame(args: tuple[str, ...] = ("--paused",)) -> float:
     """Seconds from starting ``vecloc serve`` to its first meaningful frame (a status line with a
-    scan) in headless Chromium; printed with the time the page was first served."""
+    scan) in headless Chromium, printed with the time the server first answered HTTP, and when the
+    page had its canvas and its controls. The browser is up before the server starts, and opens the
+    page once, as soon as the server answers (a reload on a timeout would count the page twice)."""
     import re
     import subprocess
     import sys
+    import urllib.request
 
     from playwright.sync_api import sync_playwright
 
     port = free_port()
+    url = f"http://127.0.0.1:{port}/"
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = b.new_page()
@@ -237,16 +241,32 @@ def first_frame(args: tuple[str, ...] = ("--paused",)) -> float:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             while True:
+                if proc.poll() is not None:
+                    raise RuntimeError(f"`vecloc serve` ended with {proc.returncode}")
                 try:
-                    page.goto(f"http://127.0.0.1:{port}/", timeout=2000)
+                    with urllib.request.urlopen(url, timeout=5) as r:
+                        r.read(1)
                     break
-                except Exception:
-                    time.sleep(0.05)
-            t_page = time.monotonic() - t0
-            while not re.search(r"scan \d+ / \d+", page.inner_text("body")):
-                page.wait_for_timeout(50)
-            t = time.monotonic() - t0
-            print(f"page served {t_page:.2f} s, first meaningful frame {t:.2f} s after `vecloc serve {' '.join(args)}`")
+                except OSError:
+                    time.sleep(0.02)
+            t_http = time.monotonic() - t0
+            page.goto(url, wait_until="commit", timeout=60_000)
+            seen: dict[str, float] = {}
+            while "frame" not in seen:
+                body = page.evaluate("document.body ? document.body.innerText : ''")
+                now = time.monotonic() - t0
+                if "canvas" not in seen and page.evaluate("!!document.querySelector('canvas')"):
+                    seen["canvas"] = now
+                if "controls" not in seen and "Transport" in body:
+                    seen["controls"] = now
+                if re.search(r"scan \d+ / \d+", body):
+                    seen["frame"] = now
+                page.wait_for_timeout(20)
+            t = seen["frame"]
+            print(
+                f"server answers {t_http:.2f} s, canvas {seen.get('canvas', t):.2f} s, controls "
+                f"{seen.get('controls', t):.2f} s, first meaningful frame {t:.2f} s after `vecloc serve {' '.join(args)}`"
+            )
         finally:
             proc.terminate()
             proc.wait(10)

@@ -70,9 +70,10 @@ class SourcesPanel:
         @g("Simulated trial")
         def _(ev) -> None:
             dash.notify("Simulated trial", f"simulating the {self.gui_trial.value} world ...")
-            rep = sources.builtin_trial(str(self.gui_trial.value), speed_mps=float(self.gui_trial_speed.value))
             self.gui_record.value = False
-            dash.open_replay(run().with_init(rep))
+            dash.open_trial(
+                str(self.gui_trial.value), speed_mps=float(self.gui_trial_speed.value), adjust=run().with_init
+            )
 
         @self.gui_log_open.on_click
         @g("Open log")

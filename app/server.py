@@ -47,7 +47,9 @@ log = logging.getLogger(__name__)
 _FRAME_S = 1.0 / 30.0  # scene refresh of replays [s]
 _PLOT_S = 0.5  # plots and trajectories at most this often [s]
 _REFRESH_S = 0.1  # panels refresh from the state at most this often [s]
-FOLLOW_SPAN_M = 16.0  # the view across the robot when following [m]
+FOLLOW_SPAN_M = 16.0
+TRIAL_FIRST_SCANS = 300  # a simulated trial opens with these, the rest follows (about 8 s at 1x)
+FIRST_FRAME_WAIT_S = 4.0  # the rest of a trial waits for a browser to get its first frame, at most this [s]  # the view across the robot when following [m]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,6 +118,7 @@ class Dashboard:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._opened = threading.Event()  # the initial source is open (or failed to)
+        self._served = threading.Event()  # a browser has been sent a frame
         self._upload_dir = Path(tempfile.mkdtemp(prefix="vecloc-serve-"))
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=500)
         self.last_latency_ms = float("nan")
@@ -273,8 +276,8 @@ class Dashboard:
     _apply_params = apply_params
 
     # -- sources and maps --------------------------------------------------------------------------
-    def open_replay(self, replay: sources.Replay, *, use_map: bool = True) -> None:
-        frame = self.state.open_replay(replay, use_map=use_map, play=not self.config.paused)
+    def open_replay(self, replay: sources.Replay, *, use_map: bool = True, growing: bool = False) -> None:
+        frame = self.state.open_replay(replay, use_map=use_map, play=not self.config.paused, growing=growing)
         with self._draw_lock, self.server.atomic():
             if use_map and replay.map is not None:
                 self.view.draw_map(self.state.map)
@@ -288,6 +291,46 @@ class Dashboard:
             self.view.fit_camera()
         self.refresh_panels(force=True)
         self.notify("Source", f"{replay.name}: {replay.summary or f'{len(replay)} scans'}", "success")
+
+    def open_trial(
+        self,
+        name: str,
+        *,
+        speed_mps: float = 0.3,
+        max_scans: int | None = None,
+        use_map: bool = True,
+        adjust: Callable[[sources.Replay], sources.Replay] | None = None,
+    ) -> sources.Replay:
+        """Open a simulated trial: its first :data:`TRIAL_FIRST_SCANS` scans at once (the first frame
+        does not wait for the whole simulation), the rest simulated in a thread and appended
+        (:meth:`AppState.extend_replay`). ``adjust`` (init pose, global start) applies to both.
+        Returns the replay opened first."""
+        first = TRIAL_FIRST_SCANS if max_scans is None else min(int(max_scans), TRIAL_FIRST_SCANS)
+        rep = sources.builtin_trial(name, speed_mps=speed_mps, max_scans=first)
+        if adjust is not None:
+            rep = adjust(rep)
+        whole = max_scans is not None and max_scans <= first
+        if not whole:  # its summary comes with the whole run
+            rep = dataclasses.replace(rep, summary=f"simulated {name} world (the rest of the run is being simulated)")
+        self.open_replay(rep, use_map=use_map, growing=not whole)
+        if whole:
+            return rep
+
+        def rest() -> None:
+            # the first browser gets its frame before the simulation takes the interpreter
+            self._served.wait(FIRST_FRAME_WAIT_S)
+            full = sources.builtin_trial(name, speed_mps=speed_mps, max_scans=max_scans)
+            full = dataclasses.replace(full, init_pose=rep.init_pose, init_global=rep.init_global, map=rep.map)
+            if len(full) > len(rep) and self.state.extend_replay(rep, full):
+                with self._draw_lock, self.server.atomic():
+                    self.draw_static_trajectories()
+                self.refresh_panels(force=True)
+                log.info("%s: %s", full.name, full.summary)
+            elif len(full) <= len(rep):
+                self.state.growing = False
+
+        threading.Thread(target=self._guard("Simulated trial")(rest), name="simulate", daemon=True).start()
+        return rep
 
     def open_live_source(self, src: sources.LiveSource, init_pose) -> None:
         self.state.open_live(src, init_pose=init_pose)
@@ -373,10 +416,14 @@ class Dashboard:
             elif cfg.lms200_port:
                 self.panels["sources"].open_live(cfg.lms200_port, cfg.baud)
             else:
-                rep = sources.builtin_trial(cfg.trial, speed_mps=cfg.trial_speed_mps, max_scans=cfg.max_scans)
-                if cfg.init_pose == "global":
-                    rep = dataclasses.replace(rep, init_global=True)
-                self.open_replay(rep, use_map=not cfg.map_path)
+                glob = (lambda r: dataclasses.replace(r, init_global=True)) if cfg.init_pose == "global" else None
+                self.open_trial(
+                    cfg.trial,
+                    speed_mps=cfg.trial_speed_mps,
+                    max_scans=cfg.max_scans,
+                    use_map=not cfg.map_path,
+                    adjust=glob,
+                )
         except VeclocError as err:
             self.notify("Start", str(err), "error")
         finally:
@@ -434,8 +481,14 @@ class Dashboard:
                 self.view.fit_camera(client)
 
         place()
+
+        def again() -> None:
+            self._guard("Camera")(place)()
+            if self.state.frame is not None:
+                self._served.set()
+
         # the browser applies its initial camera when it has the scene: place it again after that
-        threading.Timer(0.8, lambda: self._guard("Camera")(place)()).start()
+        threading.Timer(0.8, again).start()
 
     def config_folder(self, text: str, *, create: bool = True) -> Path:
         """A folder named in the configuration (the command line: trusted), relative to the workspace."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import itertools
 import logging
 import threading
@@ -190,6 +191,7 @@ def load_replay(path: str | Path, *, init_pose=None, stream: bool = False) -> Re
     return Replay(Path(path).name, scans, None, init_pose, None, summary)  # type: ignore[arg-type]
 
 
+@functools.lru_cache(maxsize=2)
 def _corridor_world(speed_mps: float):
     """The corridor of ``maps/corridor.dxf`` as a simulated world, with a few people along it.
 

@@ -99,6 +99,7 @@ class AppState(ComputeMixin, ViewsMixin):
         self.rerun_delay_s = rerun_delay_s
         self._rerun_due: float | None = None
         self.replay: Replay | None = None
+        self.growing = False  # the replay on screen is a prefix; the rest comes by extend_replay
         self.live: LiveSource | None = None
         self.track = Track()
         self.index = 0
@@ -150,12 +151,16 @@ class AppState(ComputeMixin, ViewsMixin):
     def has_truth(self) -> bool:
         return self.live is None and self.replay is not None and self.replay.truth_xyt is not None
 
-    def open_replay(self, replay: Replay, *, use_map: bool = True, play: bool = True) -> Frame:
-        """Switch to a replay (stopping a live source); its own map replaces the current one if it has one."""
+    def open_replay(self, replay: Replay, *, use_map: bool = True, play: bool = True, growing: bool = False) -> Frame:
+        """Switch to a replay (stopping a live source); its own map replaces the current one if it has one.
+
+        ``growing``: ``replay`` is the start of a longer one that :meth:`extend_replay` brings later
+        (the playback waits at its last scan meanwhile instead of looping)."""
         with self._lock:
             self.close_live()
             self.cancel_rerun()
             self.replay = replay
+            self.growing = bool(growing)
             if use_map and replay.map is not None:
                 self.map = replay.map
             self._times = replay.times_s
@@ -176,10 +181,37 @@ class AppState(ComputeMixin, ViewsMixin):
                 self.start_rerun()
             return frame
 
+    def extend_replay(self, prefix: Replay, full: Replay) -> bool:
+        """Grow the replay on screen from ``prefix`` to ``full``, whose first scans are ``prefix``'s
+        (a simulated trial whose rest was simulated in the background). The rows computed so far,
+        the scan on screen, the parameters and the chain are kept; a re-run starts over the whole.
+        False (nothing changed) when ``prefix`` is no longer on screen."""
+        if len(full) < len(prefix):
+            raise VeclocError(f"{full.name}: {len(full)} scans cannot extend {len(prefix)}")
+        times, odom = full.times_s, odometry_in_map(full.scans, full.start_pose)  # outside the lock
+        with self._lock:
+            if self.replay is not prefix or self.live is not None:
+                return False
+            self.cancel_rerun()  # its rows were the prefix's
+            self.replay = full
+            self.growing = False
+            self._times, self._odom_map = times, odom
+            if self.track.capacity < len(full):
+                self.track._alloc(len(full))
+            self.track.n = len(full)
+            f = self.frame
+            if f is not None:
+                self._set_frame(f.index, f.scan, f.result)
+            self.track_serial += 1
+            if self.auto_rerun:
+                self.start_rerun()
+            return True
+
     def open_live(self, source: LiveSource, init_pose=(0.0, 0.0, 0.0)) -> None:
         """Switch to a live source (already started or not); the localizer starts at ``init_pose``
         (x, y, theta), or with ``"global"`` finds its pose by global localization."""
         with self._lock:
+            self.growing = False
             self.cancel_rerun()
             self.close_live()
             self.replay = None
@@ -342,6 +374,9 @@ class AppState(ComputeMixin, ViewsMixin):
             n = len(self.replay)
             target = int(np.searchsorted(self._times, self._t_log, side="right")) - 1
             if target >= n - 1 and self.index == n - 1:
+                if self.growing:  # the rest of the run is on its way: wait at the last scan
+                    self._t_log = float(self._times[-1])
+                    return False
                 if not self.loop:
                     self.playing = False
                     return False

@@ -75,6 +75,7 @@ class ViewsMixin:
                 "replay_factor": self.replay_factor,
                 "version": self.version,
                 "rerun_progress": self.rerun_progress,
+                "growing": self.growing,
             }
             if f is not None:
                 r = f.result

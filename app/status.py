@@ -96,6 +96,8 @@ def status_markdown(st: dict, last_ms: float, lat: list[float]) -> str:
         )
     else:
         line4 = f"{st['source']}: {state} at {st['speed']:g}x (measured {st['replay_factor']:.1f}x)"
+        if st.get("growing"):
+            line4 += "; simulating the rest of the run"
     lat_txt = f"param change -> scene sent {last_ms:.1f} ms (max {max(lat):.1f})" if lat else "param change -> scene: -"
     rerun = "" if st["rerun_progress"] >= 1 else f"; re-run {100 * st['rerun_progress']:.0f} %"
     lines = [line1, line2, line3, f"{line4}; params v{st['version']}; {lat_txt}{rerun}"]

@@ -108,7 +108,10 @@
       if (typing(e.target)) return;
       let done = false;
       const ctrl = e.ctrlKey || e.metaKey;
-      if (e.code === "Space" && !ctrl) done = press(V.playing ? "Pause" : "Play");
+      if (e.code === "Space" && !ctrl) {
+        done = press(V.playing ? "Pause" : "Play");
+        if (done) V.playing = !V.playing; // at once: the server's word on it may come after the next key
+      }
       else if (e.code === "ArrowRight" && !ctrl) done = press(">") || true;
       else if (e.code === "ArrowLeft" && !ctrl) done = press("<") || true;
       else if ((e.code === "Delete" || e.code === "Backspace") && !ctrl) done = press("Delete", true);
