@@ -23,6 +23,7 @@ import numpy as np
 from viser import uplot
 
 from vecloc.errors import VeclocError
+from vecloc.tuning.objectives import PENALTY
 
 __all__ = ["TunePanel", "build"]
 
@@ -267,7 +268,9 @@ class TunePanel:
         x = np.array([t[0] for t in order], np.float64)
         v = np.array([t[1][0] for t in order], np.float64)
         best = sign[0] * np.minimum.accumulate(sign[0] * v)
-        self.gui_best_plot.data = (x, best, v)
+        # a failed run's penalty (10 m) would flatten the axis: such trials are left out of the points
+        shown = np.where(v == PENALTY.get(run.objectives[0].name, np.nan), np.nan, v)
+        self.gui_best_plot.data = (x, best, shown)
         self.gui_best_plot.title = f"{run.objectives[0].name} [{run.objectives[0].unit}] over the trials"
         picks = ["best"]
         if len(run.objectives) > 1:
