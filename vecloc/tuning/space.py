@@ -6,8 +6,9 @@ Every dimension is one parameter of :class:`~vecloc.params.LocalizerParams`, nam
 inside the spec's valid range (never outside it). By default a parameter is searched within a
 window around its default (``default / window`` to ``default * window``, on a log scale, cut to
 the valid range), because the valid ranges are what the code accepts, not where a good value is
-likely to be (``estimation.max_correction_m`` accepts 20 m); ``window=None`` searches the whole
-valid range. Integers stay integers, switches are categorical.
+likely to be (``estimation.max_correction_m`` accepts 20 m); a default of 0 is searched up to a tenth
+of the valid range (on both sides for a signed offset); ``window=None`` searches the whole valid
+range. Integers stay integers, switches are categorical.
 
 The space is conditional: a parameter that a switch turns off is not sampled while it is off
 (:data:`CONDITIONS`), e.g. ``estimation.consensus_m`` only when ``estimation.consensus_scans`` > 0.
@@ -138,7 +139,9 @@ def _bounds(s: FieldSpec, window: float | None) -> tuple[float, float, bool]:
     if window is not None and d > 0:
         lo, hi = max(lo, d / window), min(hi, d * window)
     elif window is not None and d == 0 and lo < 0 < hi:
-        pass  # a signed offset around zero (odom_time_offset_s): the valid range
+        # a signed offset around zero (odom_time_offset_s): a tenth of the valid range on each side
+        span = 0.1 * (hi - lo)
+        lo, hi = max(lo, -span), min(hi, span)
     elif window is not None and d == 0:
         # a default of 0 is a switch turned off, or "none": search up to a small value of the range
         hi = min(hi, lo + (hi - lo) * 0.1)
