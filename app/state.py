@@ -30,6 +30,7 @@ hypotheses (a replay from that scan on, the live localizer at once).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import threading
 import time
@@ -190,9 +191,12 @@ class AppState(ComputeMixin, ViewsMixin):
             raise VeclocError(f"{full.name}: {len(full)} scans cannot extend {len(prefix)}")
         times, odom = full.times_s, odometry_in_map(full.scans, full.start_pose)  # outside the lock
         with self._lock:
-            if self.replay is not prefix or self.live is not None:
+            cur = self.replay
+            # a restart at another initial pose is the prefix with other init fields: extend that
+            if cur is None or cur.scans is not prefix.scans or self.live is not None:
                 return False
             self.cancel_rerun()  # its rows were the prefix's
+            full = dataclasses.replace(full, init_pose=cur.init_pose, init_global=cur.init_global)
             self.replay = full
             self.growing = False
             self._times, self._odom_map = times, odom

@@ -133,8 +133,9 @@
   let drag = null;
   let arrow = null;
   function canvasAt(e) {
-    const c = document.querySelector("canvas");
-    if (!c || e.target !== c) return null;
+    // the scene's canvas (viser stacks two at the same place; the plots' canvases are not the map)
+    const c = e.target;
+    if (!c || c.tagName !== "CANVAS" || c.closest(".uplot")) return null;
     return c;
   }
   function showArrow(c, d) {

@@ -1,0 +1,254 @@
+"""The trial user's tools (issue 15) in headless Chromium, asserted on what the page shows (the
+health badge, the banner, the status line, the Scan box) and on the scene it was sent: health at a
+glance and the lost banner, a 2D Pose Estimate typed in degrees and dragged on the map, the map
+editor's keys, Follow robot while paused.
+
+One dashboard for the module: the corridor trial (300 scans), paused. Screenshots go to docs/img/
+when VECLOC_SCREENSHOTS=1."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import open_dashboard
+from test_browser_trial_bugs import _box, _client, _status, _wait, shot
+
+from app.measure import CHROMIUM
+from app.scene import COLORS
+from app.server import Dashboard, DashboardConfig
+from app.track import STATUS_COLORS
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium is not installed"),
+    pytest.mark.timeout(180),
+]
+
+POSE = re.compile(r"pose (-?\d+\.\d+) m, (-?\d+\.\d+) m, (-?\d+\.\d+) deg")
+
+
+@pytest.fixture(scope="module")
+def dash(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("ws")
+    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
+    d.start()
+    yield d
+    d.stop()
+
+
+@pytest.fixture(scope="module")
+def page(dash, browser):
+    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
+    _status(p)
+    _wait("the dashboard's script", lambda: p.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, p)
+    yield p
+    assert errors == [], errors
+    p.close()
+
+
+def _badge(page) -> tuple[str, str, str]:
+    """The health badge as the page shows it: (text, data-status, background colour)."""
+    b = page.locator("[data-vecloc=badge]").first
+    b.wait_for(timeout=10_000)
+    return (
+        b.inner_text().strip(),
+        b.get_attribute("data-status"),
+        b.evaluate("e => getComputedStyle(e).backgroundColor"),
+    )
+
+
+def _rgb(c) -> str:
+    return f"rgb({c[0]}, {c[1]}, {c[2]})"
+
+
+def _robot_xy(dash, color) -> np.ndarray:
+    """The middle of the robot symbols drawn in ``color`` (the scene as sent)."""
+    h = dash.view._handles["/robot"]
+    cols = np.asarray(h.colors)[:, 0, :]
+    pts = np.asarray(h.points)[np.all(cols == np.asarray(color, np.uint8), axis=1)]
+    assert pts.size, f"no robot drawn in {color}"
+    return pts[:, :, :2].reshape(-1, 2).mean(axis=0)
+
+
+def _pose_line(page, x: float):
+    """The status line's pose once it shows x [m] (within 5 cm)."""
+    m = POSE.search(page.inner_text("body"))
+    return m if m and abs(float(m[1]) - x) < 0.05 else None
+
+
+def _blur(page) -> None:
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+
+
+def _set_pose_typed(page, text: str) -> None:
+    box = _box(page, "Pose (x m, y m, heading deg)")
+    box.fill(text)
+    box.press("Tab")
+    page.get_by_role("button", name="Set pose", exact=True).click()
+
+
+def test_health_badge_lost_banner_and_a_typed_pose_in_degrees(dash, page):
+    """Health at a glance: the badge reads OK in the ok colour, no banner; a pose typed 5 m off
+    in degrees moves the robot there and (with the lost threshold at its tightest) turns the badge
+    red LOST with the banner; the true pose typed back brings OK and removes the banner."""
+    page.get_by_role("tab", name="Run").click()
+    dash.show(dash.state.seek(120))
+    _wait("scan 121", lambda: _status(page)[0] == 121, 10, page)
+    text, status, bg = _badge(page)
+    assert (text, status, bg) == ("OK", "ok", _rgb(STATUS_COLORS["ok"]))
+    assert page.locator("[data-vecloc=banner]").count() == 0
+    assert "health" in page.locator("[data-vecloc=health]").inner_text()
+    truth = dash.state.replay.truth_xyt[120]
+
+    # lost as soon as the pose is uncertain by more than 1 cm and nothing matches
+    page.get_by_role("tab", name="Tuning").click()
+    page.get_by_text("tracking", exact=True).first.click()  # its folder opens
+    box = _box(page, "lost_sigma_xy_m [m]")
+    box.fill("0.01")
+    box.press("Enter")
+    _wait("the threshold", lambda: dash.state.params.tracking.lost_sigma_xy_m == 0.01, 10, page)
+    page.get_by_role("tab", name="Run").click()
+    x, y = truth[0] + 4.0, truth[1] + 2.5
+    _set_pose_typed(page, f"{x:.2f}, {y:.2f}, 60")
+    _wait("the typed pose", lambda: abs(dash.state.frame.result.pose[0] - x) < 0.05, 10, page)
+    pose = dash.state.frame.result.pose
+    assert np.hypot(pose[0] - x, pose[1] - y) < 0.05 and math.degrees(pose[2]) == pytest.approx(60.0, abs=1.0)
+    m = _wait("the pose on the status line", lambda: _pose_line(page, x), 10, page)
+    assert float(m[1]) == pytest.approx(x, abs=0.05) and float(m[3]) == pytest.approx(60.0, abs=1.0)
+    _wait("the LOST badge", lambda: _badge(page)[1] == "lost", 10, page)
+    assert _badge(page) == ("LOST", "lost", _rgb(STATUS_COLORS["lost"]))
+    banner = page.locator("[data-vecloc=banner]").first
+    banner.wait_for(timeout=10_000)
+    assert "LOST" in banner.inner_text()
+    assert banner.evaluate("e => getComputedStyle(e).backgroundColor") == "rgb(200, 20, 20)"
+    assert np.hypot(*(_robot_xy(dash, STATUS_COLORS["lost"]) - [x, y])) < 0.3  # drawn red where typed
+    shot(page, "lost-robot")
+
+    _set_pose_typed(page, f"{truth[0]:.3f}, {truth[1]:.3f}, {math.degrees(truth[2]):.2f}")
+    _wait("the OK badge", lambda: _badge(page)[1] == "ok", 10, page)
+    assert _badge(page) == ("OK", "ok", _rgb(STATUS_COLORS["ok"]))
+    _wait("no banner", lambda: page.locator("[data-vecloc=banner]").count() == 0, 10, page)
+    assert np.hypot(*(dash.state.frame.result.pose[:2] - truth[:2])) < 0.05
+    assert np.hypot(*(_robot_xy(dash, COLORS["robot"]) - truth[:2])) < 0.3
+    dash.apply_params(lambda: dash.state.reset_params())
+
+
+def test_drag_a_2d_pose_estimate(dash, page):
+    """2D Pose Estimate: press at the middle of the map view and drag up the screen (north in the
+    locked top-down view): the robot starts again where the press was, heading 90 degrees."""
+    page.get_by_role("tab", name="Run").click()
+    client = _client(dash)
+    cam = client.camera
+    page.get_by_role("button", name="2D Pose Estimate", exact=True).click()
+    _wait("pose mode", lambda: page.evaluate("window.__vecloc.poseMode"), 10, page)
+    r = page.locator("canvas").first.bounding_box()
+    x0, y0 = r["x"] + 0.5 * r["width"], r["y"] + 0.5 * r["height"]
+    centre = np.asarray(cam.look_at[:2], float)  # what the middle of the view shows (straight down)
+    n = dash.state.version
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for k in range(1, 6):
+        page.mouse.move(x0 + 2, y0 - 24 * k)
+    assert page.locator("[data-vecloc=pose-arrow] line").count() == 1  # the arrow shows while dragging
+    page.mouse.up()
+    _wait("the dragged pose", lambda: dash.state.version > n, 10, page)
+    pose = dash.state.frame.result.pose
+    assert np.hypot(*(pose[:2] - centre)) < 0.3
+    assert math.degrees(pose[2]) == pytest.approx(90.0 - math.degrees(math.atan2(2, 120)), abs=3.0)
+    assert not page.evaluate("window.__vecloc.poseMode")
+    m = _wait("the pose on the status line", lambda: _pose_line(page, pose[0]), 10, page)
+    assert float(m[3]) == pytest.approx(math.degrees(pose[2]), abs=0.2)
+    assert _box(page, "Pose (x m, y m, heading deg)").input_value().startswith(f"{pose[0]:.3f}, {pose[1]:.3f}")
+    dash.show(dash.state.set_pose(dash.state.replay.truth_xyt[dash.state.index]))
+
+
+def _enabled(page, name: str) -> None:
+    """Wait until the page shows the button ``name`` enabled (the key presses it only then)."""
+    b = page.get_by_role("button", name=name, exact=True).filter(visible=True).first
+    _wait(f"{name} enabled", lambda: b.is_enabled(), 10, page)
+
+
+def _canvas_xy(page, cam, xy) -> tuple[float, float]:
+    """Where the map point ``xy`` [m] is on the page (viser's camera: OpenCV axes)."""
+    w, x, y, z = (float(c) for c in cam.wxyz)
+    rot = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    c = rot.T @ (np.array([xy[0], xy[1], 0.0]) - np.asarray(cam.position, float))
+    f = 0.5 / math.tan(0.5 * float(cam.fov))
+    u, v = 0.5 + f * c[0] / c[2] / float(cam.aspect), 0.5 + f * c[1] / c[2]
+    r = page.locator("canvas").first.bounding_box()
+    return r["x"] + u * r["width"], r["y"] + v * r["height"]
+
+
+def test_editor_delete_undo_redo_keys(dash, page):
+    """Map editor: a click on a wall selects it, Delete removes it from the map the localizer
+    uses, Ctrl+Z brings it back, Ctrl+Shift+Z removes it again; the summary counts follow."""
+    ed = dash.map_editor
+    page.get_by_role("tab", name="Map editor").click()
+    n = len(dash.state.map)
+    client = _client(dash)
+    frame = dash.state.frame
+    vm = dash.state.map
+    mid = 0.5 * (vm.segments[:, :2] + vm.segments[:, 2:])
+    k = int(np.argmin(np.hypot(*(mid - frame.result.pose[:2]).T)))  # the wall nearest the robot: on screen
+    page.mouse.click(*_canvas_xy(page, client.camera, mid[k]))
+    _wait("a selection", lambda: ed.editor.selection is not None, 10, page)
+    seg = dash.state.map.segments[ed.editor.selection].copy()
+    page.get_by_text("selected", exact=False).first.wait_for(timeout=10_000)
+    _blur(page)
+    _enabled(page, "Delete")
+    page.keyboard.press("Delete")
+    _wait("the vector deleted", lambda: len(dash.state.map) == n - 1, 10, page)
+    assert not np.any(np.all(np.isclose(dash.state.map.segments, seg), axis=1))
+    _wait("the summary", lambda: f"{n - 1} vectors" in ed.gui_status.content, 10, page)
+    page.get_by_text(f"{n - 1} vectors", exact=False).filter(visible=True).first.wait_for(timeout=10_000)
+    _enabled(page, "Undo")
+    page.keyboard.press("Control+z")
+    _wait("undone", lambda: len(dash.state.map) == n, 10, page)
+    assert np.any(np.all(np.isclose(dash.state.map.segments, seg), axis=1))
+    page.get_by_text(f"{n} vectors", exact=False).filter(visible=True).first.wait_for(timeout=10_000)
+    _enabled(page, "Redo")
+    page.keyboard.press("Control+Shift+z")
+    _wait("redone", lambda: len(dash.state.map) == n - 1, 10, page)
+    _enabled(page, "Undo")
+    page.keyboard.press("Control+z")
+    _wait("undone again", lambda: len(dash.state.map) == n, 10, page)
+
+
+def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, page):
+    """Follow robot while paused: the > and < buttons and a scan typed in the Scan box move the
+    robot, and the camera stays over it."""
+    page.get_by_role("tab", name="Run").click()
+    client = _client(dash)
+    dash.show(dash.state.seek(40))
+    assert dash.panels["run"].gui_follow.value and not dash.state.playing
+
+    def over_robot() -> bool:
+        pose = dash.state.frame.result.pose
+        return np.hypot(*(np.asarray(client.camera.look_at[:2]) - pose[:2])) < 0.05
+
+    for _ in range(3):
+        page.get_by_role("button", name=">", exact=True).click()
+    _wait("three steps", lambda: dash.state.index == 43, 10, page)
+    _wait("the camera over the robot", over_robot, 10, page)
+    page.get_by_role("button", name="<", exact=True).click()
+    _wait("one back", lambda: dash.state.index == 42 and _status(page)[0] == 43, 10, page)
+    _wait("the camera over the robot", over_robot, 10, page)
+    box = _box(page, "Scan")
+    box.fill("251")
+    box.press("Enter")
+    _wait("scan 251", lambda: dash.state.index == 250, 10, page)
+    assert not dash.state.playing
+    _wait("the status line", lambda: _status(page)[0] == 251, 10, page)
+    _wait("the camera over the robot at scan 251", over_robot, 10, page)
+    far = dash.state.frame.result.pose[:2]
+    assert np.hypot(*(far - dash.state.replay.truth_xyt[42, :2])) > 1.5  # 208 scans on at 0.3 m/s: 1.7 m
