@@ -49,6 +49,13 @@ class ViewsMixin:
                 out["error"] = err
             return out
 
+    def scan_at_time(self, t_s: float) -> int:
+        """The replay's scan nearest ``t_s`` [s] after its first one (the plots' time axis)."""
+        with self._lock:
+            if self.live is not None or self.replay is None or self._times.size == 0:
+                raise VeclocError("jump to time: only a replay can jump (a live source runs on)")
+            return int(np.argmin(np.abs(self._times - self._times[0] - float(t_s))))
+
     def trajectories(self) -> dict[str, np.ndarray]:
         """(K, 2) polylines: estimated (computed rows), odometry and truth (replay) in the map frame."""
         with self._lock:

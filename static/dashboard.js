@@ -4,7 +4,8 @@
 //  - a locked top-down, north-up view (drag pans, the wheel zooms to the cursor; "3d" orbits);
 //  - a scale bar in metres over the canvas;
 //  - keys: space play/pause, left/right one scan; in the map editor Delete, Ctrl+Z, Ctrl+Shift+Z;
-//  - 2D Pose Estimate: press at the position, drag toward the heading, release.
+//  - 2D Pose Estimate: press at the position, drag toward the heading, release;
+//  - a click on a plot fills the Plots tab's "Jump to t [s]" box with the time under the cursor.
 (function () {
   if (window.__vecloc) return;
   const V = (window.__vecloc = { view: "2d", playing: false, poseMode: false, scale: null });
@@ -189,6 +190,33 @@
       V.poseMode = false;
       if (arrow) arrow.innerHTML = "";
       fill("Pose (x m, y m, heading deg)", text);
+    },
+    true,
+  );
+  // -- a click on a plot jumps to the scan at that time ---------------------------------------------
+  function uplotOf(el) {
+    // viser keeps each chart's uPlot instance in a React ref of the component around its .uplot div
+    for (let e = el.closest(".uplot"); e; e = e.parentElement) {
+      const k = Object.keys(e).find((k) => k.startsWith("__reactFiber$"));
+      if (!k) continue;
+      for (let f = e[k], d = 0; f && d < 30; f = f.return, d++) {
+        for (let s = f.memoizedState, i = 0; s && i < 30; s = s.next, i++) {
+          const v = s.memoizedState;
+          if (v && v.current && typeof v.current.posToVal === "function") return v.current;
+        }
+      }
+      return null;
+    }
+    return null;
+  }
+  window.addEventListener(
+    "click",
+    function (e) {
+      const over = e.target && e.target.closest ? e.target.closest(".uplot .u-over") : null;
+      const u = over && uplotOf(over);
+      if (!u) return;
+      const t = u.posToVal(e.clientX - over.getBoundingClientRect().left, "x");
+      if (isFinite(t)) fill("Jump to t [s]", t.toFixed(3));
     },
     true,
   );
