@@ -187,3 +187,53 @@ def test_a_kidnapped_bare_scanner_comes_back_and_stays(long_run):
     back = next(k for k in range(k0, len(res)) if err[k:].max() < 0.3)
     assert run.times_s[back] - run.times_s[k0] <= 10.0
     assert err[-100:].max() < 0.05
+
+
+def _corridor_scan(x_sensor: float, half_width: float, end_x: float) -> tuple:
+    """A corridor along +x (walls y = +-half_width from x = -5 to end_x, an end wall across it at
+    end_x), and the scan of a sensor at (x_sensor, 0) facing +x (1 deg beams, 30 m)."""
+    from vecloc.scan import Scan
+    from vecloc.vmap import VectorMap
+
+    h = half_width
+    start = np.array([[-5.0, -h], [end_x, h], [end_x, -h]])
+    end = np.array([[end_x, -h], [-5.0, h], [end_x, h]])
+    vm = VectorMap(start, end)
+    a = np.radians(np.arange(-90.0, 90.5, 1.0))
+    d = np.column_stack([np.cos(a), np.sin(a)])
+    best = np.full(a.size, np.inf)
+    for s, e in zip(start, end, strict=True):
+        # ray (x_sensor, 0) + r d against the segment s + t (e - s)
+        m = e - s
+        den = d[:, 0] * (-m[1]) - d[:, 1] * (-m[0])
+        rx, ry = s[0] - x_sensor, s[1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = (rx * (-m[1]) - ry * (-m[0])) / den
+            t = (d[:, 0] * ry - d[:, 1] * rx) / den
+        ok = (np.abs(den) > 1e-12) & (r > 0) & (t >= 0) & (t <= 1)
+        best = np.where(ok & (r < best), r, best)
+    ranges = np.where(best <= 30.0, best, np.nan)
+    return vm, Scan(0.0, a, ranges, max_range_m=30.0)
+
+
+def test_a_far_end_wall_fixes_the_position_along_a_corridor():
+    """Five points on an end wall 10 m ahead (too few for a vector of their own) fix the position
+    along the corridor that its parallel walls leave open; without them the estimate is singular."""
+    from vecloc.localizer import process_scan
+
+    vm, scan = _corridor_scan(2.0, 0.45, 12.0)
+    on_end = np.isfinite(scan.ranges_m) & (np.abs(np.degrees(scan.angles_rad)) <= 2.5)
+    assert on_end.sum() == 5
+    pred = np.array([2.25, 0.03, 0.0])  # 25 cm too far along the corridor, 3 cm across it
+    cov = np.diag([0.3**2, 0.05**2, 0.01**2])
+    res = process_scan(scan, vm, LocalizerParams(), pred, cov)
+    assert res.status is Status.OK
+    # fused with the prediction: 25 cm times the fix's share of the variance is left
+    p = LocalizerParams().estimation
+    r = p.along_sigma_m**2 + p.model_sigma_xy_m**2
+    assert abs(res.pose[0] - 2.0) < 0.25 * r / (0.3**2 + r) + 0.005 and abs(res.pose[1]) < 0.01
+    assert math.sqrt(res.cov[0, 0]) < 0.15  # the fix is believed (within the wall's own error)
+    off = LocalizerParams.from_dict({"estimation": {"along_min_points": 0}})
+    res0 = process_scan(scan, vm, off, pred, cov)
+    assert res0.status is Status.SINGULAR
+    assert abs(res0.pose[0] - 2.25) < 0.01  # along the walls the prediction stays

@@ -285,6 +285,56 @@ def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerPar
     return est
 
 
+def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: LocalizerParams) -> PoseEstimate | None:
+    """A singular estimate (all matched vectors parallel: a corridor) fixed along the walls by the
+    scan's points on map walls across them: a far end wall too far for a vector of its own, a door
+    jamb. Each such point gives the shift along the walls that puts it on its wall; the median of
+    at least ``estimation.along_min_points`` agreeing shifts, as one more observed direction (its
+    variance ``estimation.along_sigma_m`` squared: the wall's own error in the map, not divided
+    by the point count).
+    None when too few points agree."""
+    sp, mp, ep = params.segmentation, params.matching, params.estimation
+    n_min = ep.along_min_points
+    if n_min <= 0 or points.shape[0] < n_min:
+        return None
+    nx, ny = float(est.observable[0, 0]), float(est.observable[0, 1])
+    u = np.array([-ny, nx])
+    sig_u = math.sqrt(max(float(u @ cov_pred[:2, :2] @ u), 0.0))
+    tol = max(3.0 * math.hypot(sp.range_sigma_m, ep.map_sigma_m), 0.05)
+    # the gate is the prediction's own uncertainty along the walls: wider, and clutter across the
+    # corridor (boxes, people) pairs with the walls across it
+    first = min(tol + mp.gate_sigma * sig_u, mp.max_distance_cap_m)
+    pose = np.asarray(est.pose, np.float64).copy()
+    pts = points[:: max(1, points.shape[0] // (4 * _POINT_PAIRS_MAX))]
+    for gate_m in (first, max(mp.refine_distance_m, tol)):
+        m = match_points(pts, pose, mm, cand, gate_m)
+        if len(m) < n_min:
+            return None
+        d = mm.unit_directions[m.map_index]
+        nrm = np.column_stack([-d[:, 1], d[:, 0]])
+        nu = nrm @ u
+        across = np.abs(nu) >= ep.along_min_cos
+        if across.sum() < n_min:
+            return None
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        p = pts[m.scan_index[across]]
+        q = np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]])
+        dist = ((q - mm.start_xy[m.map_index[across]]) * nrm[across]).sum(1)
+        shift = -dist / nu[across]
+        med = float(np.median(shift))
+        inl = np.abs(shift - med) <= tol
+        # most of the points across agree on the shift (clutter scatters it)
+        if int(inl.sum()) < max(n_min, 0.5 * inl.size):
+            return None
+        pose[:2] += float(np.mean(shift[inl])) * u
+    cov = np.asarray(est.cov, np.float64).copy()
+    cov[:2, :2] += ep.along_sigma_m**2 * np.outer(u, u)
+    obs = np.vstack([est.observable, [u[0], u[1], 0.0]])
+    return dataclasses.replace(
+        est, pose=pose, correction=pose - (est.pose - est.correction), cov=cov, observable=obs, singular=False
+    )
+
+
 def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp: MatchingParams, ep: EstimationParams):
     """Step 2 at ``pose_h``, then step 3: the closed-form estimate, a second matching pass at the
     estimate with a tighter gate, and a last estimate without pairs whose residual is implausible.
@@ -416,6 +466,8 @@ def process_scan(
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
     if not est.ok:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
+    if est.singular and not from_points:
+        est = _along_from_points(points, est, cov_pred, mm, cand, params) or est
     model = _model_cov(ep)
     est = dataclasses.replace(est, cov=est.cov + model)
     corr = est.pose - pose_pred

@@ -223,6 +223,27 @@ class EstimationParams(_Validated):
     point_fallback_share: float = _p(
         0.6, "1", 0.0, 1.0, "and only when at least this share of the scan's points pair up with the map", 0.01
     )
+    along_min_points: int = _p(
+        4,
+        "points",
+        0,
+        1000,
+        "a singular estimate (parallel walls only) is fixed along the walls by the scan's points on map walls "
+        "across them (a far end wall, a door jamb) when at least this many agree (0: never)",
+        1,
+    )
+    along_sigma_m: float = _p(
+        0.09,
+        "m",
+        0.001,
+        5.0,
+        "std-dev of that fix: where a wall across the corridor is in the map (a map's wall band is 5-15 cm), the "
+        "same error in every scan that sees the wall",
+        0.005,
+    )
+    along_min_cos: float = _p(
+        0.7, "1", 0.1, 1.0, "... on map walls whose normal is within acos(this) of the direction along the walls", 0.05
+    )
     point_fallback_gate_sigma: float = _p(
         0.0,
         "sigma",
