@@ -22,6 +22,9 @@ class EditorPanel:
             get_scan_result=lambda: st.frame.result if st.frame is not None else None,
         )
         self._seen = st.map
+        from app.mapedit_suggest import SuggestionsPanel
+
+        self.suggestions = SuggestionsPanel(self.editor, dash.workspace)
 
     def refresh(self) -> None:
         vm = self.dash.state.map

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 
+from app.mapedit_suggest import SUGGEST_COLORS
 from app.scene import COLORS, LAYERS, LEGEND, layer_color
 from app.track import STATUS_COLORS
 
@@ -26,6 +27,10 @@ def legend_html(layer_names=(), visible: dict | None = None) -> str:
         rows.append(("map layer " + name, layer_color(name, i), "map"))
     rows += [(label, COLORS[key], layer) for label, key, layer in LEGEND]
     rows += [(f"estimate when {s}", c, "robot") for s, c in STATUS_COLORS.items() if s not in ("ok",)]
+    rows += [
+        ("map check: map vector never seen (CHECK_MISSING)", SUGGEST_COLORS["missing"], "suggestions"),
+        ("map check: wall the map lacks (CHECK_UNMAPPED)", SUGGEST_COLORS["unmapped"], "suggestions"),
+    ]
     out = ['<div data-vecloc="legend" style="font-size:0.85em;line-height:1.6">']
     for label, rgb, layer in rows:
         off = visible is not None and not visible.get(layer, True)

@@ -1,7 +1,7 @@
 """The trial user's tools (issue 15) in headless Chromium, asserted on what the page shows (the
 health badge, the banner, the status line, the Scan box) and on the scene it was sent: health at a
-glance and the lost banner, a 2D Pose Estimate typed in degrees and dragged on the map, the map
-editor's keys, Follow robot while paused.
+glance and the lost banner, a 2D Pose Estimate typed in degrees and dragged on the map, Follow
+robot while paused (the editor's keys: test_browser_trial_editor.py).
 
 One dashboard for the module: the corridor trial (300 scans), paused. Screenshots go to docs/img/
 when VECLOC_SCREENSHOTS=1."""
@@ -164,64 +164,6 @@ def test_drag_a_2d_pose_estimate(dash, page):
     assert float(m[3]) == pytest.approx(math.degrees(pose[2]), abs=0.2)
     assert _box(page, "Pose (x m, y m, heading deg)").input_value().startswith(f"{pose[0]:.3f}, {pose[1]:.3f}")
     dash.show(dash.state.set_pose(dash.state.replay.truth_xyt[dash.state.index]))
-
-
-def _enabled(page, name: str) -> None:
-    """Wait until the page shows the button ``name`` enabled (the key presses it only then)."""
-    b = page.get_by_role("button", name=name, exact=True).filter(visible=True).first
-    _wait(f"{name} enabled", lambda: b.is_enabled(), 10, page)
-
-
-def _canvas_xy(page, cam, xy) -> tuple[float, float]:
-    """Where the map point ``xy`` [m] is on the page (viser's camera: OpenCV axes)."""
-    w, x, y, z = (float(c) for c in cam.wxyz)
-    rot = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    c = rot.T @ (np.array([xy[0], xy[1], 0.0]) - np.asarray(cam.position, float))
-    f = 0.5 / math.tan(0.5 * float(cam.fov))
-    u, v = 0.5 + f * c[0] / c[2] / float(cam.aspect), 0.5 + f * c[1] / c[2]
-    r = page.locator("canvas").first.bounding_box()
-    return r["x"] + u * r["width"], r["y"] + v * r["height"]
-
-
-def test_editor_delete_undo_redo_keys(dash, page):
-    """Map editor: a click on a wall selects it, Delete removes it from the map the localizer
-    uses, Ctrl+Z brings it back, Ctrl+Shift+Z removes it again; the summary counts follow."""
-    ed = dash.map_editor
-    page.get_by_role("tab", name="Map editor").click()
-    n = len(dash.state.map)
-    client = _client(dash)
-    frame = dash.state.frame
-    vm = dash.state.map
-    mid = 0.5 * (vm.segments[:, :2] + vm.segments[:, 2:])
-    k = int(np.argmin(np.hypot(*(mid - frame.result.pose[:2]).T)))  # the wall nearest the robot: on screen
-    page.mouse.click(*_canvas_xy(page, client.camera, mid[k]))
-    _wait("a selection", lambda: ed.editor.selection is not None, 10, page)
-    seg = dash.state.map.segments[ed.editor.selection].copy()
-    page.get_by_text("selected", exact=False).first.wait_for(timeout=10_000)
-    _blur(page)
-    _enabled(page, "Delete")
-    page.keyboard.press("Delete")
-    _wait("the vector deleted", lambda: len(dash.state.map) == n - 1, 10, page)
-    assert not np.any(np.all(np.isclose(dash.state.map.segments, seg), axis=1))
-    _wait("the summary", lambda: f"{n - 1} vectors" in ed.gui_status.content, 10, page)
-    page.get_by_text(f"{n - 1} vectors", exact=False).filter(visible=True).first.wait_for(timeout=10_000)
-    _enabled(page, "Undo")
-    page.keyboard.press("Control+z")
-    _wait("undone", lambda: len(dash.state.map) == n, 10, page)
-    assert np.any(np.all(np.isclose(dash.state.map.segments, seg), axis=1))
-    page.get_by_text(f"{n} vectors", exact=False).filter(visible=True).first.wait_for(timeout=10_000)
-    _enabled(page, "Redo")
-    page.keyboard.press("Control+Shift+z")
-    _wait("redone", lambda: len(dash.state.map) == n - 1, 10, page)
-    _enabled(page, "Undo")
-    page.keyboard.press("Control+z")
-    _wait("undone again", lambda: len(dash.state.map) == n, 10, page)
 
 
 def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, page):
