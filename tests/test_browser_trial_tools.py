@@ -9,13 +9,14 @@ when VECLOC_SCREENSHOTS=1."""
 from __future__ import annotations
 
 import math
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import open_dashboard
-from test_browser_trial_bugs import _box, _client, _status, _wait, shot
+from test_browser_trial_bugs import IMG, _box, _client, _status, _wait, shot
 
 from app.measure import CHROMIUM
 from app.scene import COLORS
@@ -74,10 +75,26 @@ def _robot_xy(dash, color) -> np.ndarray:
     return pts[:, :, :2].reshape(-1, 2).mean(axis=0)
 
 
-def _pose_line(page, x: float):
-    """The status line's pose once it shows x [m] (within 5 cm)."""
+def _pose_line(page, x: float, deg: float):
+    """The status line's pose once it shows x [m] (within 5 cm) and the heading [deg] (within 1 deg)."""
     m = POSE.search(page.inner_text("body"))
-    return m if m and abs(float(m[1]) - x) < 0.05 else None
+    return m if m and abs(float(m[1]) - x) < 0.05 and abs(float(m[3]) - deg) < 1.0 else None
+
+
+def _shot(page, name: str, element=None) -> None:
+    """A screenshot for docs/dashboard.md (VECLOC_SCREENSHOTS=1), the notifications closed first;
+    of ``element`` alone when given."""
+    if os.environ.get("VECLOC_SCREENSHOTS") != "1":
+        return
+    close = page.locator(".mantine-Notification-closeButton")
+    for _ in range(close.count()):
+        close.first.click()
+    page.wait_for_timeout(500)
+    if element is None:
+        shot(page, name)
+    else:
+        IMG.mkdir(exist_ok=True)
+        element.screenshot(path=str(IMG / f"{name}.png"))
 
 
 def _blur(page) -> None:
@@ -117,7 +134,7 @@ def test_health_badge_lost_banner_and_a_typed_pose_in_degrees(dash, page):
     _wait("the typed pose", lambda: abs(dash.state.frame.result.pose[0] - x) < 0.05, 10, page)
     pose = dash.state.frame.result.pose
     assert np.hypot(pose[0] - x, pose[1] - y) < 0.05 and math.degrees(pose[2]) == pytest.approx(60.0, abs=1.0)
-    m = _wait("the pose on the status line", lambda: _pose_line(page, x), 10, page)
+    m = _wait("the pose on the status line", lambda: _pose_line(page, x, 60.0), 10, page)
     assert float(m[1]) == pytest.approx(x, abs=0.05) and float(m[3]) == pytest.approx(60.0, abs=1.0)
     _wait("the LOST badge", lambda: _badge(page)[1] == "lost", 10, page)
     assert _badge(page) == ("LOST", "lost", _rgb(STATUS_COLORS["lost"]))
@@ -126,7 +143,7 @@ def test_health_badge_lost_banner_and_a_typed_pose_in_degrees(dash, page):
     assert "LOST" in banner.inner_text()
     assert banner.evaluate("e => getComputedStyle(e).backgroundColor") == "rgb(200, 20, 20)"
     assert np.hypot(*(_robot_xy(dash, STATUS_COLORS["lost"]) - [x, y])) < 0.3  # drawn red where typed
-    shot(page, "lost-robot")
+    _shot(page, "lost-robot")
 
     _set_pose_typed(page, f"{truth[0]:.3f}, {truth[1]:.3f}, {math.degrees(truth[2]):.2f}")
     _wait("the OK badge", lambda: _badge(page)[1] == "ok", 10, page)
@@ -149,21 +166,25 @@ def test_drag_a_2d_pose_estimate(dash, page):
     x0, y0 = r["x"] + 0.5 * r["width"], r["y"] + 0.5 * r["height"]
     centre = np.asarray(cam.look_at[:2], float)  # what the middle of the view shows (straight down)
     n = dash.state.version
-    page.mouse.move(x0, y0)
-    page.mouse.down()
-    for k in range(1, 6):
-        page.mouse.move(x0 + 2, y0 - 24 * k)
-    assert page.locator("[data-vecloc=pose-arrow] line").count() == 1  # the arrow shows while dragging
-    page.mouse.up()
-    _wait("the dragged pose", lambda: dash.state.version > n, 10, page)
-    pose = dash.state.frame.result.pose
-    assert np.hypot(*(pose[:2] - centre)) < 0.3
-    assert math.degrees(pose[2]) == pytest.approx(90.0 - math.degrees(math.atan2(2, 120)), abs=3.0)
-    assert not page.evaluate("window.__vecloc.poseMode")
-    m = _wait("the pose on the status line", lambda: _pose_line(page, pose[0]), 10, page)
-    assert float(m[3]) == pytest.approx(math.degrees(pose[2]), abs=0.2)
-    assert _box(page, "Pose (x m, y m, heading deg)").input_value().startswith(f"{pose[0]:.3f}, {pose[1]:.3f}")
-    dash.show(dash.state.set_pose(dash.state.replay.truth_xyt[dash.state.index]))
+    try:
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        for k in range(1, 6):
+            page.mouse.move(x0 + 2, y0 - 24 * k)
+        assert page.locator("[data-vecloc=pose-arrow] line").count() == 1  # the arrow shows while dragging
+        page.mouse.up()
+        _wait("the dragged pose", lambda: dash.state.version > n, 10, page)
+        pose = dash.state.frame.result.pose
+        assert np.hypot(*(pose[:2] - centre)) < 0.3
+        assert math.degrees(pose[2]) == pytest.approx(90.0 - math.degrees(math.atan2(2, 120)), abs=3.0)
+        assert not page.evaluate("window.__vecloc.poseMode")
+        deg = math.degrees(pose[2])
+        m = _wait("the pose on the status line", lambda: _pose_line(page, pose[0], deg), 10, page)
+        assert float(m[3]) == pytest.approx(deg, abs=0.2)
+        box = _box(page, "Pose (x m, y m, heading deg)")
+        assert box.input_value().startswith(f"{pose[0]:.3f}, {pose[1]:.3f}")
+    finally:  # the robot back on its track for the tests after this one
+        dash.show(dash.state.set_pose(dash.state.replay.truth_xyt[dash.state.index]))
 
 
 def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, page):
@@ -194,3 +215,30 @@ def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, 
     _wait("the camera over the robot at scan 251", over_robot, 10, page)
     far = dash.state.frame.result.pose[:2]
     assert np.hypot(*(far - dash.state.replay.truth_xyt[42, :2])) > 1.5  # 208 scans on at 0.3 m/s: 1.7 m
+
+
+def test_the_legend_names_every_colour_and_the_dxf_layers(dash, page):
+    """Layers > Legend: a row per DXF layer of the map, per overlay colour, per status of the
+    estimate and per map-check kind, each with its colour swatch."""
+    from app.panel_layers import legend_html
+
+    page.get_by_role("tab", name="Layers").click()
+    legend = page.locator("[data-vecloc=legend]").first
+    if not legend.is_visible():
+        page.get_by_text("Legend", exact=True).first.click()
+    legend.wait_for(timeout=10_000)
+    rows = legend.locator("[data-legend]")
+    want = re.findall(r'data-legend="([^"]+)"', legend_html(dash.state.map.layer_names))
+    assert rows.count() == len(want)
+    labels = [rows.nth(i).get_attribute("data-legend") for i in range(rows.count())]
+    assert labels == want
+    for name in dash.state.map.layer_names:
+        assert f"map layer {name}" in labels
+    swatches = {
+        rows.nth(i).locator("span").first.evaluate("e => getComputedStyle(e).backgroundColor")
+        for i in range(rows.count())
+    }
+    assert _rgb(STATUS_COLORS["lost"]) in swatches and _rgb(COLORS["points"]) in swatches
+    assert any("CHECK_MISSING" in v for v in labels) and any("CHECK_UNMAPPED" in v for v in labels)
+    legend.scroll_into_view_if_needed()
+    _shot(page, "legend", legend)
