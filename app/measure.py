@@ -111,6 +111,9 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
         with _browser(f"http://127.0.0.1:{port}/") as page:
             print(f"browser connected: {'yes' if page is not None else 'no (figures without a websocket client)'}")
             st = dash.state
+            deadline = time.monotonic() + 120.0
+            while st.growing and time.monotonic() < deadline:  # a trial's rest is still being simulated
+                time.sleep(0.05)
             n = st.n_scans
             print(f"source: {st.source_name}, {n} scans")
             st.wait_rerun(120.0)
