@@ -1,7 +1,7 @@
 """The trial user's tools (issue 15) in headless Chromium, asserted on what the page shows (the
-health badge, the banner, the status line, the Scan box) and on the scene it was sent: health at a
-glance and the lost banner, a 2D Pose Estimate typed in degrees and dragged on the map, Follow
-robot while paused (the editor's keys: test_browser_trial_editor.py).
+health badge, the banner, the status line, the legend) and on the scene it was sent: health at a
+glance and the lost banner after a 2D Pose Estimate typed in degrees, and the legend (the dragged
+pose and Follow robot: test_browser_trial_pose.py; the editor's keys: test_browser_trial_editor.py).
 
 One dashboard for the module: the corridor trial (300 scans), paused. Screenshots go to docs/img/
 when VECLOC_SCREENSHOTS=1."""
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import open_dashboard
-from test_browser_trial_bugs import IMG, _box, _client, _status, _wait, shot
+from test_browser_trial_bugs import IMG, _box, _status, _wait, shot
 
 from app.measure import CHROMIUM
 from app.scene import COLORS
@@ -152,69 +152,6 @@ def test_health_badge_lost_banner_and_a_typed_pose_in_degrees(dash, page):
     assert np.hypot(*(dash.state.frame.result.pose[:2] - truth[:2])) < 0.05
     assert np.hypot(*(_robot_xy(dash, COLORS["robot"]) - truth[:2])) < 0.3
     dash.apply_params(lambda: dash.state.reset_params())
-
-
-def test_drag_a_2d_pose_estimate(dash, page):
-    """2D Pose Estimate: press at the middle of the map view and drag up the screen (north in the
-    locked top-down view): the robot starts again where the press was, heading 90 degrees."""
-    page.get_by_role("tab", name="Run").click()
-    client = _client(dash)
-    cam = client.camera
-    page.get_by_role("button", name="2D Pose Estimate", exact=True).click()
-    _wait("pose mode", lambda: page.evaluate("window.__vecloc.poseMode"), 10, page)
-    r = page.locator("canvas").first.bounding_box()
-    x0, y0 = r["x"] + 0.5 * r["width"], r["y"] + 0.5 * r["height"]
-    centre = np.asarray(cam.look_at[:2], float)  # what the middle of the view shows (straight down)
-    n = dash.state.version
-    try:
-        page.mouse.move(x0, y0)
-        page.mouse.down()
-        for k in range(1, 6):
-            page.mouse.move(x0 + 2, y0 - 24 * k)
-        assert page.locator("[data-vecloc=pose-arrow] line").count() == 1  # the arrow shows while dragging
-        page.mouse.up()
-        _wait("the dragged pose", lambda: dash.state.version > n, 10, page)
-        pose = dash.state.frame.result.pose
-        assert np.hypot(*(pose[:2] - centre)) < 0.3
-        assert math.degrees(pose[2]) == pytest.approx(90.0 - math.degrees(math.atan2(2, 120)), abs=3.0)
-        assert not page.evaluate("window.__vecloc.poseMode")
-        deg = math.degrees(pose[2])
-        m = _wait("the pose on the status line", lambda: _pose_line(page, pose[0], deg), 10, page)
-        assert float(m[3]) == pytest.approx(deg, abs=0.2)
-        box = _box(page, "Pose (x m, y m, heading deg)")
-        assert box.input_value().startswith(f"{pose[0]:.3f}, {pose[1]:.3f}")
-    finally:  # the robot back on its track for the tests after this one
-        dash.show(dash.state.set_pose(dash.state.replay.truth_xyt[dash.state.index]))
-
-
-def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, page):
-    """Follow robot while paused: the > and < buttons and a scan typed in the Scan box move the
-    robot, and the camera stays over it."""
-    page.get_by_role("tab", name="Run").click()
-    client = _client(dash)
-    dash.show(dash.state.seek(40))
-    assert dash.panels["run"].gui_follow.value and not dash.state.playing
-
-    def over_robot() -> bool:
-        pose = dash.state.frame.result.pose
-        return np.hypot(*(np.asarray(client.camera.look_at[:2]) - pose[:2])) < 0.05
-
-    for _ in range(3):
-        page.get_by_role("button", name=">", exact=True).click()
-    _wait("three steps", lambda: dash.state.index == 43, 10, page)
-    _wait("the camera over the robot", over_robot, 10, page)
-    page.get_by_role("button", name="<", exact=True).click()
-    _wait("one back", lambda: dash.state.index == 42 and _status(page)[0] == 43, 10, page)
-    _wait("the camera over the robot", over_robot, 10, page)
-    box = _box(page, "Scan")
-    box.fill("251")
-    box.press("Enter")
-    _wait("scan 251", lambda: dash.state.index == 250, 10, page)
-    assert not dash.state.playing
-    _wait("the status line", lambda: _status(page)[0] == 251, 10, page)
-    _wait("the camera over the robot at scan 251", over_robot, 10, page)
-    far = dash.state.frame.result.pose[:2]
-    assert np.hypot(*(far - dash.state.replay.truth_xyt[42, :2])) > 1.5  # 208 scans on at 0.3 m/s: 1.7 m
 
 
 def test_the_legend_names_every_colour_and_the_dxf_layers(dash, page):
