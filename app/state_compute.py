@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from app.sources import Replay
+from app.sources import Replay, odometry_in_map
 from app.track import _GLOBAL, STATUS_NAMES, Frame, Track, _Chain, pose_known
 from vecloc.errors import VeclocError
 from vecloc.extraction import extract_vectors
@@ -157,6 +157,36 @@ class ComputeMixin:
         self.serial += 1
         self.frame = Frame(k, self.n_scans, scan, res, truth, self.serial)
         return self.frame
+
+    # -- a replay that grows (a simulated trial whose rest comes later) ---------------------------
+    def extend_replay(self, prefix: Replay, full: Replay) -> bool:
+        """Grow the replay on screen from ``prefix`` to ``full``, whose first scans are ``prefix``'s
+        (a simulated trial whose rest was simulated in the background). The rows computed so far,
+        the scan on screen, the parameters and the chain are kept; a re-run starts over the whole.
+        False (nothing changed) when ``prefix`` is no longer on screen."""
+        if len(full) < len(prefix):
+            raise VeclocError(f"{full.name}: {len(full)} scans cannot extend {len(prefix)}")
+        times, odom = full.times_s, odometry_in_map(full.scans, full.start_pose)  # outside the lock
+        with self._lock:
+            cur = self.replay
+            # a restart at another initial pose is the prefix with other init fields: extend that
+            if cur is None or cur.scans is not prefix.scans or self.live is not None:
+                return False
+            self.cancel_rerun()  # its rows were the prefix's
+            full = dataclasses.replace(full, init_pose=cur.init_pose, init_global=cur.init_global)
+            self.replay = full
+            self.growing = False
+            self._times, self._odom_map = times, odom
+            if self.track.capacity < len(full):
+                self.track._alloc(len(full))
+            self.track.n = len(full)
+            f = self.frame
+            if f is not None:
+                self._set_frame(f.index, f.scan, f.result)
+            self.track_serial += 1
+            if self.auto_rerun:
+                self.start_rerun()
+            return True
 
     # -- background re-run -------------------------------------------------------------------------
     def start_rerun(self) -> threading.Thread | None:
