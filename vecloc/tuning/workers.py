@@ -39,6 +39,30 @@ class TuneError(VeclocError):
 
 #: scans per case the warm-up runs (loads the compiled kernels from numba's cache)
 WARM_SCANS = 40
+#: a worker is one thread: the parallelism is across workers. OpenBLAS would otherwise start a
+#: thread per core in each worker, and its spinning threads cost a quarter more CPU per trial
+#: once two workers share two cores
+SINGLE_THREAD_ENV = {
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+}
+
+
+@contextlib.contextmanager
+def _single_threaded_children():
+    """Processes started inside inherit :data:`SINGLE_THREAD_ENV` (this process keeps its own)."""
+    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def warm_up(cases: Sequence[Case], base: LocalizerParams) -> float:
@@ -152,7 +176,8 @@ class LocalWorkers:
         self._futures: dict[Future, Any] = {}
 
     def submit(self, key, values: Mapping[str, Any], budgets: Mapping[str, float] | None = None) -> None:
-        self._futures[self._pool.submit(_evaluate_in_worker, dict(values), budgets)] = key
+        with _single_threaded_children():  # the pool starts its processes here, as trials come
+            self._futures[self._pool.submit(_evaluate_in_worker, dict(values), budgets)] = key
 
     def wait(self, timeout_s: float | None = None) -> list[tuple[Any, dict]]:
         if not self._futures:
@@ -233,7 +258,7 @@ class RayWorkers:
         self.queue = n
         self.startup_s = 0.0
         ref = ray.put(list(cases))
-        actor_cls: Any = ray.remote(num_cpus=1)(_TuneActor)
+        actor_cls: Any = ray.remote(num_cpus=1, runtime_env={"env_vars": SINGLE_THREAD_ENV})(_TuneActor)
         self._actors: list[Any] = [actor_cls.remote(ref, base, budget_s) for _ in range(n)]
         self._refs: dict[Any, tuple[Any, Any]] = {}
 
