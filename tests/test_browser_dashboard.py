@@ -108,7 +108,12 @@ def _canvas_pixels(page) -> np.ndarray:
 
 def test_page_scene_slider_and_status(server, browser):
     page, errors = _open(browser, server)
+    # a simulated trial opens with its first scans and the rest is appended from a thread
+    deadline = time.monotonic() + 30
     _index, n_scans, vectors, matches = _status(page)
+    while n_scans < 400 and time.monotonic() < deadline:
+        page.wait_for_timeout(200)
+        _index, n_scans, vectors, matches = _status(page)
     assert n_scans == 400 and vectors > 0 and matches > 0
 
     # the scene renders: the map, the scan and the robot make a far from uniform canvas
