@@ -148,6 +148,10 @@ def _throughput(data: Path, studies: Path, n_trials: int, *, ray_too: bool, repe
         "local_speedup_after_first": ratio("local-2", "local-1", "trials_per_min_after_first"),
         "ray_speedup": ratio("ray-2", "ray-1", "trials_per_min"),
         "ray_speedup_after_first": ratio("ray-2", "ray-1", "trials_per_min_after_first"),
+        # CPU time per trial with 1 worker over that with 2: 1.0 when two workers do not slow each
+        # other down; the wall-clock speed-up can then only fall short for want of free cores
+        "local_cpu_ratio": ratio("local-1", "local-2", "cpu_s_per_trial"),
+        "ray_cpu_ratio": ratio("ray-1", "ray-2", "cpu_s_per_trial"),
     }
 
 
@@ -221,18 +225,20 @@ def _report(res: dict) -> str:
             "in the last column).",
             "",
             "| back-end | trials | wall [s] | trials/min | after the first | start-up per worker [s] | outside the "
-            "localizer: of the workers' time / inside the trials | load before -> after | all runs [trials/min] |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "localizer: of the workers' time / inside the trials | CPU / wall per trial in a worker [s] | load before -> after "
+            "| all runs [trials/min] |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in tp["runs"].items():
             if "error" in r:
-                lines.append(f"| {name} | {r['error']} | | | | | | | |")
+                lines.append(f"| {name} | {r['error']} | | | | | | | | |")
                 continue
             st = ", ".join(f"{v:.1f}" for v in r["worker_startup_s"])
             lines.append(
                 f"| {name} | {r['trials']} | {r['wall_s']:.1f} | {r['trials_per_min']:.1f} | "
                 f"{r['trials_per_min_after_first']:.1f} | {st} | {100 * r['overhead']:.1f} % / "
-                f"{100 * r['overhead_in_worker']:.2f} % | {r['load_before']} -> {r['load_after']} | "
+                f"{100 * r['overhead_in_worker']:.2f} % | {_f(r.get('cpu_s_per_trial'), 2)} / "
+                f"{_f(r.get('wall_s_per_trial_in_worker'), 2)} | {r['load_before']} -> {r['load_after']} | "
                 + ", ".join(f"{v:.1f}" for v in r.get("all_trials_per_min", []))
                 + " |"
             )
@@ -240,7 +246,10 @@ def _report(res: dict) -> str:
             "",
             f"Speed-up with 2 local workers: {_f(tp['local_speedup'], 2)}x ({_f(tp['local_speedup_after_first'], 2)}x "
             f"after the first result; target >= {TARGETS['local_speedup']}x). With 2 Ray actors: "
-            f"{_f(tp['ray_speedup'], 2)}x ({_f(tp['ray_speedup_after_first'], 2)}x; target >= {TARGETS['ray_speedup']}x).",
+            f"{_f(tp['ray_speedup'], 2)}x ({_f(tp['ray_speedup_after_first'], 2)}x; target >= {TARGETS['ray_speedup']}x). "
+            f"CPU time per trial, 1 worker over 2: {_f(tp.get('local_cpu_ratio'), 2)} (local), "
+            f"{_f(tp.get('ray_cpu_ratio'), 2)} (Ray): 1.0 means the two workers do not slow each other down, so a "
+            "speed-up short of 2x is the other work on the machine taking the second core.",
         ]
     for key, title in (
         ("aces_to_mit", "Tuned on aces, held out: mit-csail"),

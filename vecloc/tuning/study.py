@@ -316,6 +316,7 @@ class RunStats:
     wall_s: float = 0.0
     worker_s: float = 0.0  # sum of the trials' wall time inside the workers
     localizer_s: float = 0.0  # sum of the time inside Localizer.step
+    cpu_s: float = 0.0  # sum of the trials' CPU time in the workers
     startup_s: list[float] = field(default_factory=list)  # each worker's start-up and warm-up
     first_result_s: float | None = None
     capacity: int = 1
@@ -336,6 +337,10 @@ class RunStats:
             "trials_per_min_after_first": 60.0 * (self.trials - 1) / span if self.trials > 1 and span > 0 else math.nan,
             "worker_startup_s": self.startup_s,
             "localizer_s": self.localizer_s,
+            # CPU time per trial: flat from 1 to 2 workers when the workers do not slow each other
+            # down (on a machine shared with other work, the wall clock also counts the others)
+            "cpu_s_per_trial": self.cpu_s / self.trials if self.trials else math.nan,
+            "wall_s_per_trial_in_worker": self.worker_s / self.trials if self.trials else math.nan,
             # the share of the time spent outside Localizer.step: of the trials' time inside the
             # workers (set-up, scoring), and of the workers' whole time from the start of the run
             # (start-up, loading, warm-up, sending, idle while the driver asks and tells: all of it)
@@ -438,6 +443,7 @@ def run_study(
                     stats.first_result_s = now - t_start
                 stats.worker_s += result["worker_s"]
                 stats.localizer_s += result["localizer_s"]
+                stats.cpu_s += result.get("cpu_s", 0.0)
                 if "startup_s" in result:
                     stats.startup_s.append(result["startup_s"])
                 if "invalid" in result:

@@ -89,7 +89,7 @@ def evaluate(
     "worker_s": wall time of the call, "localizer_s": time inside Localizer.step, "pid"}``;
     ``invalid`` instead of ``cases`` when the values do not make a valid parameter set.
     ``budget_s``: the localizer time a run may take [s], for every case or per case name."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         params = apply_values(base, values)
     except VeclocError as err:
@@ -101,6 +101,7 @@ def evaluate(
     return {
         "cases": per_case,
         "worker_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,  # CPU time of the worker's threads: what the trial cost the machine
         "localizer_s": sum(r["localizer_s"] for r in per_case.values()),
         "pid": os.getpid(),
     }
