@@ -29,6 +29,7 @@ PANELS: tuple[tuple[str, str | None, str], ...] = (
     ("tune", "Tune", "app.tune_panel"),
     ("layers", "Layers", "app.panel_layers"),
     ("plots", "Plots", "app.panel_plots"),
+    ("eval", "Eval", "app.panel_eval"),
     ("editor", "Map editor", "app.panel_editor"),
 )
 

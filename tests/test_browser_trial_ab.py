@@ -138,3 +138,98 @@ def test_a_refused_set_b_runs_nothing(dash, page):
     note = page.locator(".mantine-Notification-root", has_text="max_gap_m")
     _wait("the refusal notification", lambda: note.count() > 0, 10, page)
     assert ab.run is before  # nothing started
+
+
+# -- a log opened in the browser, scored as `vecloc eval` scores it (Eval tab) -------------------
+NLOG = 240
+REL_STEP = 10  # scans between the two ends of a relation
+
+
+@pytest.fixture(scope="module")
+def logged_run(dash):
+    """A simulated corridor run (another seed than the trial on screen) written into the workspace
+    as a CARMEN log, its truth as a t,x,y,theta CSV and relations built from that truth."""
+    from app.sources import _corridor_world
+    from vecloc.sim.output import write_carmen, write_truth_csv
+    from vecloc.sim.simulate import SimConfig, simulate_run
+
+    ws = dash.workspace.root
+    run = simulate_run(_corridor_world(0.3)[0], SimConfig(speed_mps=0.3, seed=3), max_scans=NLOG)
+    write_carmen(run, ws / "run.clf")
+    write_truth_csv(run, ws / "truth.csv")
+    t, xyt = np.asarray(run.times_s), np.asarray(run.truth_xyt)
+    k1 = np.arange(0, NLOG - REL_STEP, 3)
+    k2 = k1 + REL_STEP
+    d_true = _delta(xyt[k1], xyt[k2])
+    lines = [f"{t[a]:.6f} {t[b]:.6f} {d[0]:.6f} {d[1]:.6f} 0 0 0 {d[2]:.6f}" for a, b, d in zip(k1, k2, d_true)]
+    (ws / "run.relations").write_text("\n".join(lines) + "\n")
+    return t, xyt, k1, k2, d_true
+
+
+def _delta(a, b):
+    """Poses b in the frames of poses a (x, y, theta rows)."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, b[:, 2] - a[:, 2]])
+
+
+def _table_value(text: str, label: str) -> str:
+    line = next(ln for ln in text.splitlines() if ln.startswith(label))
+    return line[len(label) :].strip()
+
+
+def test_a_log_opened_in_the_browser_shows_its_eval_figures(dash, page, logged_run):
+    t, xyt, k1, k2, d_true = logged_run
+    st = dash.state
+    dash.apply_params(st.reset_params)  # the default set (an A/B test above may have kept another)
+    page.get_by_role("tab", name="Run").click()
+    _box(page, "Log file").fill("run.clf")
+    _box(page, "Log file").blur()
+    _wait("the typed log path", lambda: dash.panels["sources"].gui_log_path.value == "run.clf", 10, page)
+    page.get_by_role("button", name="Open log").click()
+    _wait("the log open", lambda: st.replay is not None and st.replay.name == "run.clf", 20, page)
+    assert st.n_scans == NLOG
+    _wait("the whole log computed", lambda: st.wait_rerun(0.05) and st.track.n_computed() == NLOG, 60, page)
+
+    page.get_by_role("tab", name="Eval").click()
+    for label, text in (("Relations file", "run.relations"), ("Truth file", "truth.csv")):
+        _box(page, label).fill(text)
+        _box(page, label).blur()
+    ev_panel = dash.panels["eval"]
+    _wait("the typed files", lambda: ev_panel.gui_eval_truth.value == "truth.csv", 10, page)
+    page.get_by_role("button", name="Evaluate").click()
+    _wait("the eval table", lambda: "relations used / skipped" in page.inner_text("body"), 20, page)
+    text = page.locator("pre").filter(has_text="relations used / skipped").first.inner_text()
+
+    pose = st.track.pose[:NLOG]
+    assert _table_value(text, "poses") == str(NLOG)
+    assert _table_value(text, "relations used / skipped") == f"{len(k1)} / 0"
+    # relation error |t_true - t_est| of each relation, from the poses the dashboard computed
+    rel = np.hypot(*(d_true[:, :2] - _delta(pose[k1], pose[k2])[:, :2]).T)
+    mean, std = _table_value(text, "relation trans. error [m] mean (std)").replace("(", " ").replace(")", " ").split()
+    assert float(mean) == pytest.approx(rel.mean(), abs=6e-5) and float(std) == pytest.approx(rel.std(), abs=6e-5)
+    pos = np.hypot(*(pose[:, :2] - xyt[:, :2]).T)
+    assert _table_value(text, "truth samples matched / unmatched") == f"{NLOG} / 0"
+    m, med = _table_value(text, "position error mean / median [m]").split(" / ")
+    assert float(m) == pytest.approx(pos.mean(), abs=6e-5) and float(med) == pytest.approx(np.median(pos), abs=6e-5)
+    assert pos.mean() < 0.02  # localized on the map: about a centimetre from the truth
+    assert "against truth.csv" in page.inner_text("body")
+    # the plots: one point per relation (at its end time), one per truth sample
+    tr_, er = ev_panel.gui_eval_rel_plot.data
+    assert ev_panel.gui_eval_rel_plot.visible and len(tr_) == len(k1)
+    np.testing.assert_allclose(np.sort(er), np.sort(rel), atol=1e-9)
+    ta, ea = ev_panel.gui_eval_abs_plot.data
+    np.testing.assert_allclose(ta, t - t[0], atol=1e-9)
+    np.testing.assert_allclose(ea, pos, atol=1e-9)
+    _wait("the plots on the page", lambda: page.get_by_text("Relation error at each relation's end [m]").count(), 10)
+
+    # a path outside the workspace is refused (a notification), the figures stay
+    before = ev_panel.result
+    _box(page, "Relations file").fill("../../etc/passwd")
+    _box(page, "Relations file").blur()
+    _wait("the typed path", lambda: ev_panel.gui_eval_relations.value == "../../etc/passwd", 10, page)
+    page.get_by_role("button", name="Evaluate").click()
+    note = page.locator(".mantine-Notification-root", has_text="relations file")
+    _wait("the refusal", lambda: note.count() > 0, 10, page)
+    assert "only files inside the workspace" in note.first.inner_text()
+    assert ev_panel.result is before
