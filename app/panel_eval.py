@@ -71,6 +71,7 @@ class EvalPanel:
         self._truth_name = ""
         self._serial = -1
         self._last = 0.0
+        self._scans = None  # the scans of the replay scored (another log: its files are not this one's)
         gui, g = dash.server.gui, dash.guard
         gui.add_markdown(
             "Score the run on screen as `vecloc eval` does: open a log in *Run > Log replay*, start it "
@@ -134,6 +135,7 @@ class EvalPanel:
         res = evaluate_run(st, self._relations, self._truth, align=align, truth_name=self._truth_name)
         self.result = res
         self._serial, self._last = st.track_serial, time.monotonic()
+        self._scans = st.replay.scans if st.replay is not None else None
         self._show(res)
         return res
 
@@ -159,13 +161,21 @@ class EvalPanel:
 
     def refresh(self) -> None:
         st = self.dash.state
-        if self.result is None or not self.gui_eval_auto.value or st.rerunning:
+        if self.result is None:
+            return
+        if st.replay is None or st.replay.scans is not self._scans:  # another source: other files
+            self.result = None
+            self.gui_eval_table.content = ""
+            self.gui_eval_rel_plot.visible = self.gui_eval_abs_plot.visible = False
+            self.gui_eval_info.content = "Another run is on screen: give its files and press *Evaluate*."
+            return
+        if not self.gui_eval_auto.value or st.rerunning:
             return
         if st.track_serial == self._serial or time.monotonic() - self._last < 1.0:
             return
         try:
             self.run()
-        except VeclocError as err:  # another source opened since: say so, keep the last figures
+        except VeclocError as err:  # e.g. a restart with global localization: no pose yet
             self._serial = st.track_serial
             self.gui_eval_info.content = f"not scored again: {err}"
 

@@ -122,7 +122,7 @@ def test_ab_runs_both_sets_and_keeps_b(dash, page):
     page.get_by_role("button", name="Keep B").click()
     _wait("B in force", lambda: st.params.estimation.min_matches == 50, 10, page)
     _wait("the slider showing B", lambda: _box(page, "min_matches [pairs]").input_value() == "50", 10, page)
-    _wait("B kept, said on the page", lambda: "B kept" in page.inner_text("body"), 10, page)
+    _wait("B kept, said on the page", lambda: page.get_by_text("B kept").count() > 0, 10, page)
     assert st.params == r.b.params
 
 
@@ -134,7 +134,6 @@ def test_a_refused_set_b_runs_nothing(dash, page):
     box.blur()
     _wait("the edited B at the server", lambda: "max_gap_m" in ab.gui_ab_text.value, 10, page)
     page.get_by_role("button", name="Run A/B").click()
-    _wait("a notification", lambda: "max_gap_m" in page.inner_text("body") and "Run A/B" in page.inner_text("body"))
     note = page.locator(".mantine-Notification-root", has_text="max_gap_m")
     _wait("the refusal notification", lambda: note.count() > 0, 10, page)
     assert ab.run is before  # nothing started
@@ -184,7 +183,6 @@ def test_a_log_opened_in_the_browser_shows_its_eval_figures(dash, page, logged_r
     dash.apply_params(st.reset_params)  # the default set (an A/B test above may have kept another)
     page.get_by_role("tab", name="Run").click()
     _box(page, "Log file").fill("run.clf")
-    _box(page, "Log file").blur()
     _wait("the typed log path", lambda: dash.panels["sources"].gui_log_path.value == "run.clf", 10, page)
     page.get_by_role("button", name="Open log").click()
     _wait("the log open", lambda: st.replay is not None and st.replay.name == "run.clf", 20, page)
@@ -194,12 +192,13 @@ def test_a_log_opened_in_the_browser_shows_its_eval_figures(dash, page, logged_r
     page.get_by_role("tab", name="Eval").click()
     for label, text in (("Relations file", "run.relations"), ("Truth file", "truth.csv")):
         _box(page, label).fill(text)
-        _box(page, label).blur()
     ev_panel = dash.panels["eval"]
-    _wait("the typed files", lambda: ev_panel.gui_eval_truth.value == "truth.csv", 10, page)
+    typed = lambda: (ev_panel.gui_eval_relations.value, ev_panel.gui_eval_truth.value)  # noqa: E731
+    _wait("the typed files", lambda: typed() == ("run.relations", "truth.csv"), 10, page)
     page.get_by_role("button", name="Evaluate").click()
-    _wait("the eval table", lambda: "relations used / skipped" in page.inner_text("body"), 20, page)
-    text = page.locator("pre").filter(has_text="relations used / skipped").first.inner_text()
+    table = page.locator("pre").filter(has_text="relations used / skipped")
+    _wait("the eval table", lambda: table.count() > 0, 20, page)
+    text = table.first.inner_text()
 
     pose = st.track.pose[:NLOG]
     assert _table_value(text, "poses") == str(NLOG)
@@ -213,7 +212,7 @@ def test_a_log_opened_in_the_browser_shows_its_eval_figures(dash, page, logged_r
     m, med = _table_value(text, "position error mean / median [m]").split(" / ")
     assert float(m) == pytest.approx(pos.mean(), abs=6e-5) and float(med) == pytest.approx(np.median(pos), abs=6e-5)
     assert pos.mean() < 0.02  # localized on the map: about a centimetre from the truth
-    assert "against truth.csv" in page.inner_text("body")
+    assert "against truth.csv" in page.get_by_text("scans scored").first.inner_text()
     # the plots: one point per relation (at its end time), one per truth sample
     tr_, er = ev_panel.gui_eval_rel_plot.data
     assert ev_panel.gui_eval_rel_plot.visible and len(tr_) == len(k1)
@@ -226,10 +225,81 @@ def test_a_log_opened_in_the_browser_shows_its_eval_figures(dash, page, logged_r
     # a path outside the workspace is refused (a notification), the figures stay
     before = ev_panel.result
     _box(page, "Relations file").fill("../../etc/passwd")
-    _box(page, "Relations file").blur()
     _wait("the typed path", lambda: ev_panel.gui_eval_relations.value == "../../etc/passwd", 10, page)
     page.get_by_role("button", name="Evaluate").click()
     note = page.locator(".mantine-Notification-root", has_text="relations file")
     _wait("the refusal", lambda: note.count() > 0, 10, page)
     assert "only files inside the workspace" in note.first.inner_text()
     assert ev_panel.result is before
+
+
+# -- a slice of a real log (MIT CSAIL, ../shared/data) on its map, started at a typed pose --------
+NREAL = 400
+
+
+@pytest.mark.realdata
+def test_a_real_log_slice_on_its_map_shows_its_eval_figures(dash, page, shared_data):
+    """The first 400 scans of mit-csail.clf on real/mit-csail/map.dxf, started at init.txt typed
+    into the 2D Pose Estimate box; scored against mit-csail.relations and the keyframes."""
+    ws, real = dash.workspace.root, shared_data / "real" / "mit-csail"
+    keep, n = [], 0
+    for ln in (shared_data / "carmen" / "mit-csail.clf").read_text().splitlines(keepends=True):
+        n += ln.startswith("FLASER")
+        if n > NREAL:
+            break
+        keep.append(ln)
+    (ws / "csail-slice.clf").write_text("".join(keep))  # a slice in the test's own workspace
+    for src, name in ((real / "map.dxf", "csail-map.dxf"), (real / "keyframes.csv", "csail-keyframes.csv")):
+        (ws / name).write_bytes(src.read_bytes())
+    (ws / "csail.relations").write_bytes((shared_data / "carmen" / "mit-csail.relations").read_bytes())
+    x, y, th = (float(v) for v in (real / "init.txt").read_text().split(","))
+    st, src = dash.state, dash.panels["sources"]
+    dash.apply_params(st.reset_params)
+
+    page.get_by_role("tab", name="Run").click()
+    for label, text, handle in (
+        ("Map file", "csail-map.dxf", src.gui_map_path),
+        ("Log file", "csail-slice.clf", src.gui_log_path),
+    ):
+        _box(page, label).fill(text)
+        _wait(f"the typed {label}", lambda h=handle, t=text: h.value == t, 10, page)
+    page.get_by_role("button", name="Load map", exact=True).click()
+    _wait("the real map", lambda: len(st.map) == 299, 20, page)
+    page.get_by_role("button", name="Open log").click()
+    _wait("the slice open", lambda: st.replay is not None and st.replay.name == "csail-slice.clf", 20, page)
+    ev_panel = dash.panels["eval"]
+    _wait("the last log's figures gone", lambda: ev_panel.result is None, 10, page)  # its files are not this log's
+    run = dash.panels["run"]
+    _box(page, "Pose (x m, y m, heading deg)").fill(f"{x}, {y}, {np.degrees(th)}")
+    _wait("the typed pose", lambda: run.gui_pose.value.startswith(str(x)), 10, page)
+    page.get_by_role("button", name="Set pose", exact=True).click()
+    _wait("the start pose", lambda: abs(st.track.pose[0, 0] - x) < 0.2 and st.index == 0, 10, page)
+    _wait("the slice computed", lambda: st.wait_rerun(0.05) and st.track.n_computed() == NREAL, 60, page)
+
+    page.get_by_role("tab", name="Eval").click()
+    for label, text in (("Relations file", "csail.relations"), ("Truth file", "csail-keyframes.csv")):
+        _box(page, label).fill(text)
+    typed = lambda: (ev_panel.gui_eval_relations.value, ev_panel.gui_eval_truth.value)  # noqa: E731
+    _wait("the typed files", lambda: typed() == ("csail.relations", "csail-keyframes.csv"), 10, page)
+    page.get_by_role("button", name="Evaluate").click()
+    _wait("the eval", lambda: page.get_by_text("against csail-keyframes.csv").count() > 0, 20, page)
+    table = page.locator("pre").filter(has_text="csail-slice.clf")
+    _wait("the eval table on the page", lambda: table.count() > 0, 20, page)
+    text = table.first.inner_text()
+
+    # the relations and keyframes whose times are scans of the slice (within 5 us, README) are used
+    t = st.replay.times_s
+    rel = np.loadtxt(ws / "csail.relations")
+    kf = np.loadtxt(ws / "csail-keyframes.csv", delimiter=",", skiprows=1)
+    inside = lambda ts: np.abs(ts[:, None] - t[None, :]).min(axis=1) < 1e-3  # noqa: E731
+    n_rel = int((inside(rel[:, 0]) & inside(rel[:, 1])).sum())
+    n_kf = int(inside(kf[:, 0]).sum())
+    assert n_rel > 100 and n_kf > 30
+    assert _table_value(text, "relations used / skipped") == f"{n_rel} / {len(rel) - n_rel}"
+    assert _table_value(text, "truth samples matched / unmatched") == f"{n_kf} / {len(kf) - n_kf}"
+    r_mean = float(_table_value(text, "relation trans. error [m] mean (std)").split()[0])
+    p_median = float(_table_value(text, "position error mean / median [m]").split(" / ")[1])
+    ev = ev_panel.result.evaluation
+    assert r_mean == pytest.approx(ev.relations.trans_error_m.mean(), abs=6e-5)
+    assert p_median == pytest.approx(np.median(ev.absolute.position_error_m), abs=6e-5)
+    assert r_mean < 0.1 and p_median < 0.1  # localized in the real building: centimetres
