@@ -565,7 +565,6 @@ class Localizer:
         self._last_accept_t: float | None = None
         self._lost_since: float | None = None  # when the pose was last found lost
         self._jumped = False  # the pose was reset during the scan in progress
-        self._moved_to: np.ndarray | None = None  # the scan's pose from the motion the scans saw (no odometry)
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
@@ -689,7 +688,6 @@ class Localizer:
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
             return pose_cv, q_cv
-        self._moved_to = pose.copy()
         return pose, q
 
     def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
@@ -717,7 +715,6 @@ class Localizer:
         odom = self._odom_now = self._odom_at(scan)
         if odom is None:
             # no odometry (a bare scanner, or a cable that came loose): the motion from the scans
-            self._moved_to = None
             pose_cv, cov_prev, q_cv = self._predict_constant_velocity(scan.t)
             pose, q = self._motion_from_scans(scan, pose_cv, q_cv)
             return pose, cov_prev + q
@@ -747,14 +744,8 @@ class Localizer:
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
         jumped, self._jumped = self._jumped, False
         if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
-            # the velocity from the estimates, except where the map fixed the pose in some
-            # directions only (a corridor): there from the motion the scans saw (the last scan's
-            # vectors were placed at the last estimate), as small corrections across a corridor
-            # would add up to a sideways drift that the constant velocity then carries on
-            full = res.status is Status.OK
-            moved = res.pose if full or self._moved_to is None else self._moved_to
-            if np.isfinite(moved).all() and np.isfinite(prev_pose).all():
-                inc = se2_log(relative(prev_pose, moved))
+            if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
+                inc = se2_log(relative(prev_pose, res.pose))
                 self._twists.append((float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t)))
         if self._odom_now is not None:
             self._last_odom = self._odom_now
