@@ -168,6 +168,7 @@ def test_an_export_names_its_inputs_by_file_name_only(tmp_path):
     deep.mkdir(parents=True)
     map_path = deep / "building.json"
     save_map(trial.map, map_path)
+    (tmp_path / "pub").mkdir()  # export, like the other commands, writes into an existing folder only
     res = export_replay(trial, trial.map, None, tmp_path / "pub" / "run.html", map_name=str(map_path))
     meta_text = res.meta_path.read_text()
     meta = json.loads(meta_text)
