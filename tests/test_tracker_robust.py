@@ -226,7 +226,8 @@ def test_a_far_end_wall_fixes_the_position_along_a_corridor():
     assert on_end.sum() == 5
     pred = np.array([2.25, 0.03, 0.0])  # 25 cm too far along the corridor, 3 cm across it
     cov = np.diag([0.3**2, 0.05**2, 0.01**2])
-    res = process_scan(scan, vm, LocalizerParams(), pred, cov)
+    params = LocalizerParams.from_dict({"estimation": {"along_min_points": 4}})  # the default asks for 6
+    res = process_scan(scan, vm, params, pred, cov)
     assert res.status is Status.OK
     # fused with the prediction: 25 cm times the fix's share of the variance is left
     p = LocalizerParams().estimation

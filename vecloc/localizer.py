@@ -564,6 +564,7 @@ class Localizer:
         self._pending: _Pending | None = None
         self._last_accept_t: float | None = None
         self._lost_since: float | None = None  # when the pose was last found lost
+        self._last_full_t: float | None = None  # the last correction fixed in every direction
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
@@ -596,6 +597,7 @@ class Localizer:
         self._pending = None
         self._last_accept_t = None
         self._lost_since = None
+        self._last_full_t = None
         self._typical_explained = math.nan
         self._prev_vectors = None
         self._twists.clear()
@@ -798,6 +800,11 @@ class Localizer:
         reason = f"consensus of {count} scans ({res.reason})"
         return dataclasses.replace(res, pose=pose, cov=cov, status=status, reason=reason, explained=at_est)
 
+    def _too_uncertain(self, cov) -> bool:
+        tp = self.params.tracking
+        sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        return sig_xy > tp.lost_sigma_xy_m or math.sqrt(max(float(cov[2, 2]), 0.0)) > tp.lost_sigma_theta_rad
+
     def _judge(self, res: StepResult) -> StepResult:
         """The health: the share of the scan the map explains, over its typical value on recent
         accepted scans. Lost when the pose is too uncertain, or when no correction was accepted for
@@ -807,14 +814,14 @@ class Localizer:
         accepted = res.status in _ACCEPTED
         if accepted or self._last_accept_t is None:
             self._last_accept_t = res.t
+        if res.status is Status.OK:
+            self._last_full_t = res.t
         typical = self._typical_explained
         health = res.explained / typical if typical > 0 else math.nan
         if accepted and math.isfinite(res.explained) and not (health < tp.lost_min_health):
             a = 1.0 / tp.health_window_scans
             self._typical_explained = res.explained if not typical > 0 else (1 - a) * typical + a * res.explained
-        sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(res.cov[:2, :2])[-1]), 0.0))
-        sig_th = math.sqrt(max(float(res.cov[2, 2]), 0.0))
-        too_uncertain = sig_xy > tp.lost_sigma_xy_m or sig_th > tp.lost_sigma_theta_rad
+        too_uncertain = self._too_uncertain(res.cov)
         unexplained = (
             not accepted
             and res.t - self._last_accept_t >= tp.lost_after_s
@@ -924,9 +931,13 @@ class Localizer:
         wait = max(tp.relocalize_period_s, self._reloc_cost_s / max(tp.relocalize_cpu_share, 1e-3))
         if self._reloc_t is not None and res.t - self._reloc_t < wait:
             return res
-        # without odometry the tracker's own motion (from the scans) carries the hypotheses: its
-        # pose drifts along a corridor, but its increments between two searches are good
-        odom = self._odom_now if self._odom_now is not None else tuple(float(v) for v in res.pose)
+        # without odometry the tracker's own motion (from the scans) carries the hypotheses when
+        # the pose is lost for being too uncertain (it drifts along a corridor, its increments
+        # between two searches are good); not when the map explains too little of the scans (in
+        # clutter a wrong place that explains more would be carried consistently and win)
+        odom = self._odom_now
+        if odom is None and self._too_uncertain(res.cov):
+            odom = tuple(float(v) for v in res.pose)
         # the tracked pose is one of the hypotheses: a winner must beat it on the same scans
         g = self._global_update(scan, odom, poses=(res.pose,))
         best = g.best
@@ -949,7 +960,14 @@ class Localizer:
         else:
             self._reloc_count = 1 if ok else 0
         self._reloc_best = (np.asarray(best.pose, np.float64).copy(), res.pose.copy()) if ok else None
-        since = self._lost_since if self._lost_since is not None else self._last_accept_t
+        # how long lost: since the last accepted correction, except when the pose is too uncertain:
+        # then corrections along parallel walls only go on being accepted (a corridor looks the
+        # same metres further on), and it counts from when the pose was found lost
+        since = self._last_accept_t
+        if self._too_uncertain(res.cov):
+            since = self._lost_since
+            if self._last_full_t is not None and (since is None or self._last_full_t > since):
+                since = self._last_full_t
         lost_for = res.t - (since if since is not None else res.t)
         if not ok or self._reloc_count < tp.relocalize_confirm or lost_for < tp.relocalize_after_s:
             return res

@@ -224,7 +224,7 @@ class EstimationParams(_Validated):
         0.6, "1", 0.0, 1.0, "and only when at least this share of the scan's points pair up with the map", 0.01
     )
     along_min_points: int = _p(
-        4,
+        6,
         "points",
         0,
         1000,
