@@ -220,7 +220,10 @@ class ComputeMixin:
     def wait_rerun(self, timeout_s: float | None = None) -> bool:
         th = self._bg_thread
         if th is not None:
-            th.join(timeout_s)
+            try:
+                th.join(timeout_s)
+            except RuntimeError:  # set by start_rerun in another thread, not started yet
+                return False
         return not self.rerunning
 
     def _rerun(self, replay: Replay, vm, params, version, bg: Track, cancel: threading.Event, resets) -> None:

@@ -63,7 +63,14 @@ def test_drag_a_2d_pose_estimate(dash, page):
             page.mouse.move(x0 + 2, y0 - 24 * k)
         assert page.locator("[data-vecloc=pose-arrow] line").count() == 1  # the arrow shows while dragging
         page.mouse.up()
-        _wait("the dragged pose", lambda: dash.state.version > n, 10, page)
+        # the press sets the position and the release the heading: wait for both
+        want = 90.0 - math.degrees(math.atan2(2, 120))
+        _wait(
+            "the dragged pose",
+            lambda: dash.state.version > n and abs(math.degrees(dash.state.frame.result.pose[2]) - want) < 3.0,
+            15,
+            page,
+        )
         pose = dash.state.frame.result.pose
         assert np.hypot(*(pose[:2] - centre)) < 0.3
         assert math.degrees(pose[2]) == pytest.approx(90.0 - math.degrees(math.atan2(2, 120)), abs=3.0)

@@ -223,14 +223,14 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
         "--map", str(DATA / "real/mit-csail/map.dxf"), "--log", str(DATA / "carmen/mit-csail.clf"),
         "--relations", str(DATA / "carmen/mit-csail.relations"),
         f"--init={(DATA / 'real/mit-csail/init.txt').read_text().strip()}",
-        "--max-scans", "120", "--trials", str(n), "--workers", "1", "--trial-budget", str(BUDGET_S),
+        "--max-scans", "1200", "--trials", str(n), "--workers", "1", "--trial-budget", str(BUDGET_S),
         "--params", str(tmp_path / "base.toml"), "--out", str(tmp_path / "best.toml"),
     ]  # fmt: skip
     (tmp_path / "base.toml").write_text("[tracking]\nrelocalize = false\n")
     url = f"sqlite:///{tmp_path / 'best.study.db'}"
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     study = None
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180  # a clean clone compiles the kernels first
     try:
         while time.monotonic() < deadline:
             time.sleep(0.2)
@@ -243,7 +243,7 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
                 if done >= 2 and running:
                     break
         else:
-            pytest.fail("the study did not get going in 60 s")
+            pytest.fail("the study did not get going in 180 s")
         os.kill(proc.pid, signal.SIGKILL)  # no clean-up runs: the trial in progress stays RUNNING
         proc.wait(10)
     finally:
@@ -275,7 +275,9 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
     assert sorted(t.number for t in failed) == sorted(t.number for t in running)
     for r in running:  # each trial the kill interrupted: run again once, with the same set
         retries = [t for t in complete if t.system_attrs.get("failed_trial") == r.number]
-        assert len(retries) == 1 and retries[0].params == r.params
+        # the same set: every value the killed trial had drawn (a kill while it was still drawing
+        # leaves the rest undrawn in the database)
+        assert len(retries) == 1 and all(retries[0].params.get(k) == v for k, v in r.params.items())
     assert len({tuple(sorted(t.params.items())) for t in complete}) == n  # no set evaluated twice
     assert load_params(tmp_path / "best.toml").tracking.relocalize is False  # the base set's value kept
     assert "trials" in again.stdout and "wrote" in again.stdout
