@@ -46,10 +46,10 @@ def test_a_prefix_grows_into_the_whole_run_keeping_its_rows():
     assert st.index == len(prefix) - 1 and st.serial > serial
     np.testing.assert_array_equal(st.track.pose[: len(prefix)], rows)
     assert st.trajectories()["truth"].shape == (len(full), 2)
-    for _ in range(10):
-        clock.t += 0.05
+    for _ in range(2):  # 4 s of log at 100x: into the rest, short of its end (no wrap to the start)
+        clock.t += 0.02
         st.tick()
-    assert st.index > len(prefix) - 1  # plays on into the rest
+    assert len(prefix) - 1 < st.index < len(full) - 1  # plays on into the rest
     assert not st.extend_replay(prefix, full)  # no longer on screen: nothing happens
 
 

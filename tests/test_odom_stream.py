@@ -116,9 +116,11 @@ def test_constant_velocity_predicts_an_arc_exactly(v: float, w: float, th0: floa
     def pose(t: float):  # unicycle on an arc from (1, 2, th0)
         if abs(w) < 1e-12:
             return (1.0 + v * t * math.cos(th0), 2.0 + v * t * math.sin(th0), th0)
+        # sin(a + b) - sin(a) = 2 cos(a + b/2) sin(b/2) (and the same for cos): no cancellation at tiny w
+        chord = 2.0 * v / w * math.sin(0.5 * w * t)
         return (
-            1.0 + v / w * (math.sin(th0 + w * t) - math.sin(th0)),
-            2.0 - v / w * (math.cos(th0 + w * t) - math.cos(th0)),
+            1.0 + chord * math.cos(th0 + 0.5 * w * t),
+            2.0 + chord * math.sin(th0 + 0.5 * w * t),
             th0 + w * t,
         )
 
