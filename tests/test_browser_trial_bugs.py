@@ -10,6 +10,7 @@ import math
 import os
 import re
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import ezdxf
@@ -50,11 +51,34 @@ def inch_plan(path: Path, units: int = 4) -> None:
     doc.saveas(path)
 
 
-@pytest.fixture(scope="module")
-def dash(tmp_path_factory):
-    ws = tmp_path_factory.mktemp("ws")
-    inch_plan(ws / "inch.dxf")
+@contextmanager
+def corridor_dashboard(ws: Path, prepare=None):
+    """The dashboard the trial tests share: the corridor trial's first 300 scans, paused, on the
+    workspace ``ws``; ``prepare(dash)`` runs before it starts."""
     d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
+    if prepare is not None:
+        prepare(d)
+    d.start()
+    try:
+        yield d
+    finally:
+        d.stop()
+
+
+@contextmanager
+def dashboard_page(dash, browser, *, script: bool = False):
+    """A 900 px high page on ``dash``, once its status line shows (and, with ``script``, once the
+    dashboard's page script is in); no page errors by the end."""
+    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
+    _status(p)
+    if script:
+        _wait("the dashboard's script", lambda: p.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, p)
+    yield p
+    assert errors == [], errors
+    p.close()
+
+
+def _record_notes(d) -> None:
     d.notes = []
     notify = d.notify
 
@@ -63,18 +87,20 @@ def dash(tmp_path_factory):
         notify(title, body, level)
 
     d.notify = record
-    d.start()
-    yield d
-    d.stop()
+
+
+@pytest.fixture(scope="module")
+def dash(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("ws")
+    inch_plan(ws / "inch.dxf")
+    with corridor_dashboard(ws, _record_notes) as d:
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
-    _status(p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser) as p:
+        yield p
 
 
 def _wait(what: str, cond, timeout_s: float = 20.0, page=None):

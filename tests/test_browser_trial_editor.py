@@ -14,12 +14,10 @@ from pathlib import Path
 import ezdxf
 import numpy as np
 import pytest
-from conftest import open_dashboard
-from test_browser_trial_bugs import _box, _client, _status, _wait
+from test_browser_trial_bugs import _box, _client, _wait, corridor_dashboard, dashboard_page
 
 from app.mapedit_suggest import SUGGEST_COLORS
 from app.measure import CHROMIUM
-from app.server import Dashboard, DashboardConfig
 
 pytestmark = [
     pytest.mark.browser,
@@ -34,21 +32,15 @@ UNMAPPED = [(30.0, -1.2, 30.0, 1.2), (40.0, -1.0, 41.0, -1.0)]
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
     ws = tmp_path_factory.mktemp("ws")
-    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
-    d.start()
-    d.ws = ws
-    yield d
-    d.stop()
+    with corridor_dashboard(ws) as d:
+        d.ws = ws
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
-    _status(p)
-    _wait("the dashboard's script", lambda: p.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser, script=True) as p:
+        yield p
 
 
 def _blur(page) -> None:

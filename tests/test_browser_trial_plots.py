@@ -11,11 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import open_dashboard
-from test_browser_trial_bugs import _box, _status, _wait
+from test_browser_trial_bugs import _box, _status, _wait, corridor_dashboard, dashboard_page
 
 from app.measure import CHROMIUM
-from app.server import Dashboard, DashboardConfig
 
 pytestmark = [
     pytest.mark.browser,
@@ -27,20 +25,15 @@ pytestmark = [
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
     ws = tmp_path_factory.mktemp("ws")
-    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
-    d.start()
-    d.state.wait_rerun(60)
-    yield d
-    d.stop()
+    with corridor_dashboard(ws) as d:
+        d.state.wait_rerun(60)
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
-    _status(p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser) as p:
+        yield p
 
 
 def _x_scale(page, i: int) -> tuple[float, float]:

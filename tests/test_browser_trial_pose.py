@@ -11,12 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import open_dashboard
-from test_browser_trial_bugs import _box, _client, _status, _wait
+from test_browser_trial_bugs import _box, _client, _status, _wait, corridor_dashboard, dashboard_page
 from test_browser_trial_tools import _pose_line
 
 from app.measure import CHROMIUM
-from app.server import Dashboard, DashboardConfig
 
 pytestmark = [
     pytest.mark.browser,
@@ -28,20 +26,14 @@ pytestmark = [
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
     ws = tmp_path_factory.mktemp("ws")
-    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
-    d.start()
-    yield d
-    d.stop()
+    with corridor_dashboard(ws) as d:
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
-    _status(p)
-    _wait("the dashboard's script", lambda: p.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser, script=True) as p:
+        yield p
 
 
 def test_drag_a_2d_pose_estimate(dash, page):

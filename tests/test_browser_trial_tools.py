@@ -15,12 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import open_dashboard
-from test_browser_trial_bugs import IMG, _box, _status, _wait, shot
+from test_browser_trial_bugs import IMG, _box, _status, _wait, corridor_dashboard, dashboard_page, shot
 
 from app.measure import CHROMIUM
 from app.scene import COLORS
-from app.server import Dashboard, DashboardConfig
 from app.track import STATUS_COLORS
 
 pytestmark = [
@@ -35,20 +33,14 @@ POSE = re.compile(r"pose (-?\d+\.\d+) m, (-?\d+\.\d+) m, (-?\d+\.\d+) deg")
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
     ws = tmp_path_factory.mktemp("ws")
-    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
-    d.start()
-    yield d
-    d.stop()
+    with corridor_dashboard(ws) as d:
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=900)
-    _status(p)
-    _wait("the dashboard's script", lambda: p.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser, script=True) as p:
+        yield p
 
 
 def _badge(page) -> tuple[str, str, str]:
