@@ -936,7 +936,8 @@ class Localizer:
         # between two searches are good); not when the map explains too little of the scans (in
         # clutter a wrong place that explains more would be carried consistently and win)
         odom = self._odom_now
-        if odom is None and self._too_uncertain(res.cov):
+        uncertain = self._too_uncertain(res.cov)
+        if odom is None and uncertain:
             odom = tuple(float(v) for v in res.pose)
         # the tracked pose is one of the hypotheses: a winner must beat it on the same scans
         g = self._global_update(scan, odom, poses=(res.pose,))
@@ -964,7 +965,7 @@ class Localizer:
         # then corrections along parallel walls only go on being accepted (a corridor looks the
         # same metres further on), and it counts from when the pose was found lost
         since = self._last_accept_t
-        if self._too_uncertain(res.cov):
+        if uncertain:
             since = self._lost_since
             if self._last_full_t is not None and (since is None or self._last_full_t > since):
                 since = self._last_full_t
