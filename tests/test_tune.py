@@ -228,12 +228,17 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
     ]  # fmt: skip
     (tmp_path / "base.toml").write_text("[tracking]\nrelocalize = false\n")
     url = f"sqlite:///{tmp_path / 'best.study.db'}"
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # stderr to a file, not a pipe: the progress bar would fill an unread pipe and stall the study
+    err = (tmp_path / "stderr.txt").open("w")
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=err)
     study = None
     deadline = time.monotonic() + 180  # a clean clone compiles the kernels first
     try:
         while time.monotonic() < deadline:
             time.sleep(0.2)
+            if proc.poll() is not None:
+                pytest.fail(f"tune ended (exit {proc.returncode}) before it was killed: "
+                            + (tmp_path / "stderr.txt").read_text()[-2000:])  # fmt: skip
             if (tmp_path / "best.study.db").exists():
                 try:
                     study = optuna.load_study(study_name="vecloc-tune", storage=url)
@@ -249,6 +254,7 @@ def test_resume_after_kill_9_loses_and_repeats_no_trial(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+        err.close()
     before = {t.number: (t.params, t.values) for t in study.get_trials() if t.state.name == "COMPLETE"}
     running = [t for t in study.get_trials() if t.state.name == "RUNNING"]
     assert len(before) >= 2 and 1 <= len(running) <= 2  # the trial in progress and the one queued
