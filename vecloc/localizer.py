@@ -335,6 +335,117 @@ def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: Lo
     )
 
 
+@nb.njit(cache=True)
+def _shift_scores(pa, pb, seg, gate, radius, step):
+    """Scores of the shifts ``s`` = -gate, -gate + step, ..., gate along a line: for each point of
+    this scan (coordinates ``pa`` along the line, ``pb`` across it), the best kernel value
+    max(0, 1 - d^2 / radius^2) of its distance d, shifted by s, to the last scan's surfaces
+    (``seg`` (M, 4): a0, b0, a1, b1, segments between neighbouring points), summed over the points.
+
+    Distances to segments, not to points: the beams' footprints on a wall move with the sensor, so
+    matching points to points would favour no motion along the wall (the bias of point-to-point ICP)."""
+    n_bins = 2 * int(gate / step + 0.5) + 1
+    half = n_bins // 2
+    score = np.zeros(n_bins)
+    best = np.zeros(n_bins)
+    r2 = radius * radius
+    for i in range(pa.shape[0]):
+        best[:] = 0.0
+        for j in range(seg.shape[0]):
+            a0, b0, a1, b1 = seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3]
+            if min(b0, b1) > pb[i] + radius or max(b0, b1) < pb[i] - radius:
+                continue
+            lo_s = min(a0, a1) - radius - pa[i]
+            hi_s = max(a0, a1) + radius - pa[i]
+            if hi_s < -gate or lo_s > gate:
+                continue
+            k0 = max(int(math.ceil(lo_s / step)) + half, 0)
+            k1 = min(int(math.floor(hi_s / step)) + half, n_bins - 1)
+            da, db = a1 - a0, b1 - b0
+            ll = da * da + db * db
+            y = pb[i] - b0
+            for k in range(k0, k1 + 1):
+                x = pa[i] + (k - half) * step - a0
+                t = 0.0 if ll <= 0.0 else min(max((x * da + y * db) / ll, 0.0), 1.0)
+                ex, ey = x - t * da, y - t * db
+                v = 1.0 - (ex * ex + ey * ey) / r2
+                if v > best[k]:
+                    best[k] = v
+        for k in range(n_bins):
+            score[k] += best[k]
+    return score
+
+
+@nb.njit(cache=True)
+def _along_shift_nb(p_now, seg_xy, ux, uy, gate_m, radius_m, n_min):
+    pa = p_now[:, 0] * ux + p_now[:, 1] * uy
+    pb = -p_now[:, 0] * uy + p_now[:, 1] * ux
+    seg = np.empty_like(seg_xy)
+    for c in (0, 2):
+        seg[:, c] = seg_xy[:, c] * ux + seg_xy[:, c + 1] * uy
+        seg[:, c + 1] = -seg_xy[:, c] * uy + seg_xy[:, c + 1] * ux
+    step = radius_m / 4.0
+    score = _shift_scores(pa, pb, seg, gate_m, radius_m, step)
+    base = np.median(score)
+    b = int(np.argmax(score))
+    peak = score[b] - base
+    if peak < 2.0 * n_min:
+        return 0.0, 0.0, -1.0  # too weak
+    half = score.size // 2
+    # the peak's support: the shifts around it scoring at least half of it
+    lo = b
+    while lo > 0 and score[lo - 1] - base >= 0.5 * peak:
+        lo -= 1
+    hi = b
+    while hi < score.size - 1 and score[hi + 1] - base >= 0.5 * peak:
+        hi += 1
+    if lo == 0 or hi == score.size - 1:
+        return 0.0, 0.0, -1.0  # the peak runs into the edge of the gate
+    margin = int(radius_m / step + 0.5)
+    for k in range(score.size):
+        if (k < lo - margin or k > hi + margin) and score[k] - base >= 0.7 * peak:
+            return 0.0, 0.0, -1.0  # a repeated structure: another shift nearly as good
+    y0, y1, y2 = score[b - 1], score[b], score[b + 1]
+    den = y0 - 2.0 * y1 + y2
+    s_best = (b - half) * step
+    if den < 0.0:
+        s_best += 0.5 * (y0 - y2) / den * step
+    # its error, measured on the real logs against their tracked poses: about 12 radii / peak for
+    # a sharp peak, and a broad one (few surfaces across, or none sharp) is as uncertain as it is wide
+    sigma = max(12.0 * radius_m / peak, 0.5 * ((hi - lo + 1) * step - 1.41 * radius_m))
+    return s_best, sigma**2, peak
+
+
+def _scan_surfaces(points: np.ndarray, sp) -> np.ndarray:
+    """Segments (M, 4) x0, y0, x1, y1 between neighbouring scan points on one surface (the
+    segmentation's gap rule), in the points' frame."""
+    if points.shape[0] < 2:
+        return np.zeros((0, 4))
+    gap = np.hypot(*np.diff(points, axis=0).T)
+    rng = np.hypot(points[:, 0], points[:, 1])
+    keep = gap <= np.maximum(sp.max_gap_m, sp.max_gap_ratio * np.minimum(rng[:-1], rng[1:]))
+    return np.ascontiguousarray(np.hstack([points[:-1][keep], points[1:][keep]]))
+
+
+def _along_shift(p_now, q_prev, u, gate_m, radius_m, n_min) -> tuple[float, float, float] | None:
+    """1-D correlative scan matching (Olson 2009, along one direction): the shift along ``u`` that
+    lays this scan's points (map frame) best on the last scan's surfaces ``q_prev`` ((M, 4)
+    segments x0, y0, x1, y1 between its neighbouring points, :func:`_scan_surfaces`), within
+    +-``gate_m``.
+
+    Points on walls along ``u`` score the same for every shift; what decides is everything else
+    the two scans both see: door jambs, wall ends, boxes, an end wall, mapped or not. The peak must
+    stand 2 ``n_min`` points above the median score, and no shift further than the kernel
+    away may come within 70 % of it (a repeated structure). Returns (shift, its variance, the peak
+    in points) or None."""
+    p_now = np.ascontiguousarray(p_now[:: max(1, p_now.shape[0] // _POINT_PAIRS_MAX)], dtype=np.float64)
+    shift, var, peak = _along_shift_nb(
+        p_now, np.ascontiguousarray(q_prev, dtype=np.float64), float(u[0]), float(u[1]), float(gate_m),
+        float(radius_m), float(n_min),
+    )  # fmt: skip
+    return None if peak < 0.0 else (shift, var, peak)
+
+
 def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp: MatchingParams, ep: EstimationParams):
     """Step 2 at ``pose_h``, then step 3: the closed-form estimate, a second matching pass at the
     estimate with a tighter gate, and a last estimate without pairs whose residual is implausible.
@@ -568,6 +679,7 @@ class Localizer:
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
+        self._prev_points: np.ndarray | None = None  # its surfaces (segments), map frame
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
@@ -600,6 +712,7 @@ class Localizer:
         self._last_full_t = None
         self._typical_explained = math.nan
         self._prev_vectors = None
+        self._prev_points = None
         self._twists.clear()
         self._jumped = True  # the pose was set, not moved: no velocity from it
 
@@ -683,14 +796,59 @@ class Localizer:
             if best is None or score > best[0]:
                 best = (score, est_h)
         if best is None:
+            if self._prev_points is not None and self.params.motion.scan_along_min_points > 0:
+                return self._along_between_scans(points, pose_cv, q_cv)
             return pose_cv, q_cv
         est = best[1]
         mo = self.params.motion
         floor = np.diag([mo.scan_match_sigma_xy_m**2] * 2 + [mo.scan_match_sigma_theta_rad**2])
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
-            return pose_cv, q_cv
+            pose, q = pose_cv, q_cv
+        if self._prev_points is not None and mo.scan_along_min_points > 0:
+            pose, q = self._along_between_scans(points, pose, q)
         return pose, q
+
+    def _along_between_scans(self, points, pose, q) -> tuple[np.ndarray, np.ndarray]:
+        """Where the vectors leave the motion open in one direction (parallel walls only: a plain
+        corridor), the motion along it from the points on surfaces across it that both scans see
+        (:func:`_along_shift`), fused as one more observed direction."""
+        assert self._prev_points is not None
+        sp, mo = self.params.segmentation, self.params.motion
+        # the kernel's radius: two scans sample a surface at different places, a beam spacing
+        # apart, and far rough surfaces scatter by 3-5 cm at 10 m in the real logs
+        tol = max(5.0 * sp.range_sigma_m, 0.05)
+        lam, vec = np.linalg.eigh(q[:2, :2])
+        sig_u = math.sqrt(max(float(lam[1]), 0.0))
+        if sig_u * math.sqrt(mo.scan_along_min_points) <= tol:
+            return pose, q  # the motion is known better than the points could tell
+        u = np.ascontiguousarray(vec[:, 1])
+        gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
+        if points.shape[0] < mo.scan_along_min_points:
+            return pose, q
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        p_now = points @ np.array([[c, s], [-s, c]]) + pose[:2]
+        found = _along_shift(p_now, self._prev_points, u, gate, tol, mo.scan_along_min_points)
+        if found is None:
+            return pose, q
+        shift, var, _ = found
+        obs = np.array([[u[0], u[1], 0.0]])
+        r = (var + mo.scan_match_sigma_xy_m**2) * np.eye(3)
+        target = pose.copy()
+        target[:2] += shift * u
+        fused, q2, d = _fuse(pose, q, target, r, obs)
+        if self.params.estimation.gate_sigma > 0 and d > self.params.estimation.gate_sigma:
+            return pose, q
+        return fused, q2
+
+    def _remember_points(self, points, pose) -> None:
+        """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose``, for the next scan."""
+        if not np.isfinite(pose).all() or points.shape[0] == 0:
+            self._prev_points = None
+            return
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        placed = points @ np.array([[c, s], [-s, c]]) + pose[:2]
+        self._prev_points = _scan_surfaces(placed, self.params.segmentation)
 
     def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
         """The scan's odometry pose, shifted by ``motion.odom_time_offset_s`` along the recent odometry."""
@@ -744,6 +902,8 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
+        if scan.odom_pose is None:
+            self._remember_points(res.points_xy, res.pose)
         jumped, self._jumped = self._jumped, False
         if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
             if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
@@ -906,6 +1066,8 @@ class Localizer:
             cov = self._adopt(best, float(scan.t), odom)
             self._last_t = float(scan.t)
             self._prev_vectors = vectors.transformed(best.pose) if len(vectors) else None
+            if scan.odom_pose is None:
+                self._remember_points(points, np.asarray(best.pose, np.float64))
             status, pose, reason = (
                 Status.OK,
                 np.asarray(best.pose, np.float64).copy(),

@@ -321,6 +321,15 @@ class MotionParams(_Validated):
     scan_match_sigma_theta_rad: float = _p(
         0.002, "rad", 0.0, 0.5, "without odometry: heading counterpart of scan_match_sigma_xy_m", 0.0005
     )
+    scan_along_min_points: int = _p(
+        6,
+        "points",
+        0,
+        1000,
+        "without odometry, between parallel walls: the motion along them from points on surfaces across them "
+        "that both scans see (door jambs, boxes, an end wall), when at least this many agree (0: never)",
+        1,
+    )
     odom_time_offset_s: float = _p(
         0.0,
         "s",
