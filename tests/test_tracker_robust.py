@@ -238,3 +238,59 @@ def test_a_far_end_wall_fixes_the_position_along_a_corridor():
     res0 = process_scan(scan, vm, off, pred, cov)
     assert res0.status is Status.SINGULAR
     assert abs(res0.pose[0] - 2.25) < 0.01  # along the walls the prediction stays
+
+
+def _cast(start, end, x_sensor: float, step_deg: float = 0.5, max_range: float = 8.0) -> np.ndarray:
+    """Points (robot frame) of a sensor at (x_sensor, 0) facing +x among the segments start -> end."""
+    a = np.radians(np.arange(-90.0, 90.0 + step_deg / 2, step_deg))
+    d = np.column_stack([np.cos(a), np.sin(a)])
+    best = np.full(a.size, np.inf)
+    for s, e in zip(start, end, strict=True):
+        m = e - s
+        den = d[:, 0] * (-m[1]) - d[:, 1] * (-m[0])
+        rx, ry = s[0] - x_sensor, s[1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = (rx * (-m[1]) - ry * (-m[0])) / den
+            t = (d[:, 0] * ry - d[:, 1] * rx) / den
+        ok = (np.abs(den) > 1e-12) & (r > 0) & (t >= 0) & (t <= 1)
+        best = np.where(ok & (r < best), r, best)
+    keep = best <= max_range
+    return np.column_stack([best[keep] * d[keep, 0], best[keep] * d[keep, 1]])
+
+
+def _walls(with_jamb: bool):
+    """A corridor along +x, 2 m wide, 40 m long; with a door recess (25 cm deep, 1 m wide) at x = 3."""
+    start = [[-20.0, -1.0], [20.0, 1.0]]
+    end = [[20.0, -1.0], [-20.0, 1.0]]
+    if with_jamb:  # the lower wall broken by the recess: wall, jamb, back of the recess, jamb, wall
+        start = [[-20.0, -1.0], [3.0, -1.0], [3.0, -1.25], [4.0, -1.25], [20.0, 1.0]]
+        end = [[3.0, -1.0], [3.0, -1.25], [4.0, -1.25], [4.0, -1.0], [-20.0, 1.0]]
+        start.append([4.0, -1.0])
+        end.append([20.0, -1.0])
+    return np.array(start), np.array(end)
+
+
+def test_scan_to_scan_motion_along_a_corridor_from_a_door_recess():
+    """Without odometry, between parallel walls: the motion along them comes from whatever both
+    scans see across them (here a door recess the map need not have), and a plain corridor gives
+    no answer rather than a biased one (points matched to points would say the sensor stood still)."""
+    from vecloc.localizer import _along_shift, _densely_sampled, _in_view, _LastScan, _scan_surfaces
+
+    sp = LocalizerParams().segmentation
+    u = np.array([1.0, 0.0])
+    gate, radius = 0.3, 0.05
+
+    def shift_of(start, end, moved, predicted):
+        first = _cast(start, end, 0.0)  # the last scan, taken at the origin
+        last = _LastScan(_scan_surfaces(first, sp), np.zeros(3), (-math.pi / 2, math.pi / 2), 8.0)
+        now = _cast(start, end, moved)  # taken at ``moved``, placed at ``predicted``
+        now = now[_densely_sampled(now, sp)] + [predicted, 0.0]
+        return _along_shift(now[_in_view(now, last, gate + radius)], last.surfaces, u, gate, radius, 6)
+
+    for moved in (0.0, 0.07, -0.04, 0.12):
+        got = shift_of(*_walls(with_jamb=True), moved, moved + 0.10)  # predicted 10 cm too far
+        assert got is not None
+        shift, var, _ = got
+        assert abs(shift + 0.10) < 0.01  # the shift that undoes the prediction's error
+        assert 0.002 < math.sqrt(var) < 0.1
+    assert shift_of(*_walls(with_jamb=False), 0.07, 0.17) is None

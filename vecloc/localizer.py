@@ -389,7 +389,7 @@ def _along_shift_nb(p_now, seg_xy, ux, uy, gate_m, radius_m, n_min):
     base = np.median(score)
     b = int(np.argmax(score))
     peak = score[b] - base
-    if peak < 2.0 * n_min:
+    if peak < n_min:
         return 0.0, 0.0, -1.0  # too weak
     half = score.size // 2
     # the peak's support: the shifts around it scoring at least half of it
@@ -416,15 +416,86 @@ def _along_shift_nb(p_now, seg_xy, ux, uy, gate_m, radius_m, n_min):
     return s_best, sigma**2, peak
 
 
+@nb.njit(cache=True)
+def _polyline_segments(points, linked, tol):
+    """Segments (M, 4) of the polyline through ordered ``points`` where ``linked[i]`` joins point i
+    to i + 1, each run of points that stays within ``tol`` of its chord merged into one segment."""
+    n = points.shape[0]
+    out = np.empty((max(n - 1, 0), 4))
+    m = 0
+    i = 0
+    while i < n - 1:
+        if not linked[i]:
+            i += 1
+            continue
+        k = i + 1
+        while k < n - 1 and linked[k]:
+            # can the chord i -> k + 1 take point k + 1 with every point between within tol?
+            dx, dy = points[k + 1, 0] - points[i, 0], points[k + 1, 1] - points[i, 1]
+            ln = math.hypot(dx, dy)
+            if ln <= 0.0:
+                break
+            fits = True
+            for q in range(i + 1, k + 1):
+                if abs((points[q, 0] - points[i, 0]) * dy - (points[q, 1] - points[i, 1]) * dx) > tol * ln:
+                    fits = False
+                    break
+            if not fits:
+                break
+            k += 1
+        out[m, 0], out[m, 1], out[m, 2], out[m, 3] = points[i, 0], points[i, 1], points[k, 0], points[k, 1]
+        m += 1
+        i = k
+    return out[:m]
+
+
 def _scan_surfaces(points: np.ndarray, sp) -> np.ndarray:
-    """Segments (M, 4) x0, y0, x1, y1 between neighbouring scan points on one surface (the
-    segmentation's gap rule), in the points' frame."""
+    """Segments (M, 4) x0, y0, x1, y1 along the scan's surfaces: neighbouring points on one
+    surface (the segmentation's gap rule) joined, straight runs merged (within the range noise)."""
     if points.shape[0] < 2:
         return np.zeros((0, 4))
     gap = np.hypot(*np.diff(points, axis=0).T)
     rng = np.hypot(points[:, 0], points[:, 1])
-    keep = gap <= np.maximum(sp.max_gap_m, sp.max_gap_ratio * np.minimum(rng[:-1], rng[1:]))
-    return np.ascontiguousarray(np.hstack([points[:-1][keep], points[1:][keep]]))
+    linked = gap <= np.maximum(sp.max_gap_m, sp.max_gap_ratio * np.minimum(rng[:-1], rng[1:]))
+    return _polyline_segments(np.ascontiguousarray(points, dtype=np.float64), linked, 2.0 * sp.range_sigma_m)
+
+
+def _densely_sampled(points: np.ndarray, sp) -> np.ndarray:
+    """Which ordered scan points have both neighbours within half the segmentation's gap rule: on a
+    surface sampled densely enough that the last scan, taken a little elsewhere, sampled it into
+    segments too (where the beams fan out beyond that, the sampled stretch moves with the sensor)."""
+    k = points.shape[0]
+    ok = np.zeros(k, dtype=bool)
+    if k < 3:
+        return ok
+    gap = np.hypot(*np.diff(points, axis=0).T)
+    rng = np.hypot(points[1:-1, 0], points[1:-1, 1])
+    lim = 0.5 * np.maximum(sp.max_gap_m, sp.max_gap_ratio * rng)
+    ok[1:-1] = (gap[:-1] <= lim) & (gap[1:] <= lim)
+    return ok
+
+
+@dataclass(frozen=True, eq=False)
+class _LastScan:
+    """What scan-to-scan matching keeps of the last scan: its surfaces (map frame) and its view."""
+
+    surfaces: np.ndarray  # (M, 4) segments x0, y0, x1, y1, :func:`_scan_surfaces`
+    pose: np.ndarray  # (3,) where it was taken
+    bearing_rad: tuple[float, float]  # the bearings of its first and last valid points (robot frame)
+    reach_m: float  # its largest range
+
+
+def _in_view(p_map: np.ndarray, last: _LastScan, margin_m: float) -> np.ndarray:
+    """Which points (map frame) the last scan saw the place of, ``margin_m`` inside its field of
+    view and range: a point outside it would score low for some shifts only because the view moved
+    with the sensor (the edges of the view would favour no motion)."""
+    c, s = math.cos(last.pose[2]), math.sin(last.pose[2])
+    d = p_map - last.pose[:2]
+    x, y = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    r = np.hypot(x, y)
+    b = np.arctan2(y, x)
+    m = margin_m / np.maximum(r, 1e-9)
+    return (r <= last.reach_m - margin_m) & (b >= last.bearing_rad[0] + m) & (b <= last.bearing_rad[1] - m)
 
 
 def _along_shift(p_now, q_prev, u, gate_m, radius_m, n_min) -> tuple[float, float, float] | None:
@@ -435,10 +506,10 @@ def _along_shift(p_now, q_prev, u, gate_m, radius_m, n_min) -> tuple[float, floa
 
     Points on walls along ``u`` score the same for every shift; what decides is everything else
     the two scans both see: door jambs, wall ends, boxes, an end wall, mapped or not. The peak must
-    stand 2 ``n_min`` points above the median score, and no shift further than the kernel
+    stand ``n_min`` points above the median score, and no shift further than the kernel
     away may come within 70 % of it (a repeated structure). Returns (shift, its variance, the peak
     in points) or None."""
-    p_now = np.ascontiguousarray(p_now[:: max(1, p_now.shape[0] // _POINT_PAIRS_MAX)], dtype=np.float64)
+    p_now = np.ascontiguousarray(p_now, dtype=np.float64)
     shift, var, peak = _along_shift_nb(
         p_now, np.ascontiguousarray(q_prev, dtype=np.float64), float(u[0]), float(u[1]), float(gate_m),
         float(radius_m), float(n_min),
@@ -679,7 +750,7 @@ class Localizer:
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
-        self._prev_points: np.ndarray | None = None  # its surfaces (segments), map frame
+        self._prev_points: _LastScan | None = None  # its surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
@@ -827,8 +898,11 @@ class Localizer:
         if points.shape[0] < mo.scan_along_min_points:
             return pose, q
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        p_now = points @ np.array([[c, s], [-s, c]]) + pose[:2]
-        found = _along_shift(p_now, self._prev_points, u, gate, tol, mo.scan_along_min_points)
+        p_now = points[_densely_sampled(points, sp)] @ np.array([[c, s], [-s, c]]) + pose[:2]
+        p_now = p_now[_in_view(p_now, self._prev_points, gate + tol)]
+        if p_now.shape[0] < mo.scan_along_min_points:
+            return pose, q
+        found = _along_shift(p_now, self._prev_points.surfaces, u, gate, tol, mo.scan_along_min_points)
         if found is None:
             return pose, q
         shift, var, _ = found
@@ -842,13 +916,20 @@ class Localizer:
         return fused, q2
 
     def _remember_points(self, points, pose) -> None:
-        """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose``, for the next scan."""
-        if not np.isfinite(pose).all() or points.shape[0] == 0:
+        """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose`` and its view, for
+        the next scan."""
+        if not np.isfinite(pose).all() or points.shape[0] < 2:
             self._prev_points = None
             return
         c, s = math.cos(pose[2]), math.sin(pose[2])
         placed = points @ np.array([[c, s], [-s, c]]) + pose[:2]
-        self._prev_points = _scan_surfaces(placed, self.params.segmentation)
+        bearing = np.arctan2(points[:, 1], points[:, 0])
+        self._prev_points = _LastScan(
+            _scan_surfaces(placed, self.params.segmentation),
+            np.asarray(pose, np.float64).copy(),
+            (float(bearing.min()), float(bearing.max())),
+            float(np.hypot(points[:, 0], points[:, 1]).max()),
+        )
 
     def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
         """The scan's odometry pose, shifted by ``motion.odom_time_offset_s`` along the recent odometry."""
