@@ -121,13 +121,17 @@ def test_a_symmetric_corridor_is_ambiguous_never_a_single_wrong_pose():
     vm = VectorMap.from_segments(segs)
     index = build_pair_index(vm)
     truth = (50.0, 0.1, 0.0)
-    res = global_localize(vm, _scan(segs, truth, np.random.default_rng(4)), index=index)
+    scan = _scan(segs, truth, np.random.default_rng(4))
+    res = global_localize(vm, scan, index=index)
     assert res.status is GlobalStatus.AMBIGUOUS
     assert len(res.hypotheses) >= 3 and res.log_ratio < GlobalParams().found_log_ratio
-    # the look-alike places are one door period apart (or the same turned round), the truth among them
+    # the look-alike places are one door period apart (or the same turned round)
     xs = np.array([h.pose[0] for h in res.hypotheses])
     assert np.allclose((xs - truth[0] + 0.5) % 2.5, 0.5, atol=0.1)
-    assert any(max(_err(h.pose, truth)[0], 0.0) < 0.1 for h in res.hypotheses)
+    # about 40 of them (20 doors, both ways round) tie: with room for every one, the truth is among them
+    wide = global_localize(vm, scan, index=index, top_k=60)
+    assert wide.status is GlobalStatus.AMBIGUOUS and len(wide.hypotheses) >= 30
+    assert any(max(_err(h.pose, truth)[0], 0.0) < 0.1 for h in wide.hypotheses)
 
 
 def test_driving_with_odometry_resolves_the_corridor_at_its_one_distinct_place():

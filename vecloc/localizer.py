@@ -42,8 +42,6 @@ __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "pr
 _HEALTH_POINTS = 48
 #: scan points the point fallback pairs with the map, at most (a subsample)
 _POINT_PAIRS_MAX = 120
-#: scans a reference for scan-to-scan matching along the walls serves, at most
-_REF_MAX_SCANS = 3
 #: heading hypotheses on each side of the prediction, at most
 _MAX_HEADING_STEPS = 4
 _ZERO_OFFSET = np.zeros(1)
@@ -752,10 +750,7 @@ class Localizer:
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
-        self._prev_points: _LastScan | None = None  # the reference scan's surfaces and view (scan-to-scan)
-        self._ref_q = np.zeros((3, 3))  # the motion's noise since the reference scan
-        self._ref_renew = True  # the scan in progress becomes the reference
-        self._ref_age = 0  # scans since the reference
+        self._prev_points: _LastScan | None = None  # its surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
@@ -789,7 +784,6 @@ class Localizer:
         self._typical_explained = math.nan
         self._prev_vectors = None
         self._prev_points = None
-        self._ref_renew = True
         self._twists.clear()
         self._jumped = True  # the pose was set, not moved: no velocity from it
 
@@ -888,30 +882,21 @@ class Localizer:
 
     def _along_between_scans(self, points, pose, q) -> tuple[np.ndarray, np.ndarray]:
         """Where the vectors leave the motion open in one direction (parallel walls only: a plain
-        corridor), the motion along it from what this scan and the reference scan both see
-        (:func:`_along_shift`), fused as one more observed direction.
-
-        The reference is an earlier scan, kept while the motion since it is still known better
-        than the points could tell (at a high scan rate, one scan's motion always is): the motion's
-        noise since the reference is summed, and the match corrects that motion, with that noise
-        as its prior. The scan that tried becomes the next reference."""
+        corridor), the motion along it from the points on surfaces across it that both scans see
+        (:func:`_along_shift`), fused as one more observed direction."""
         assert self._prev_points is not None
         sp, mo = self.params.segmentation, self.params.motion
         # the kernel's radius: two scans sample a surface at different places, a beam spacing
         # apart, and far rough surfaces scatter by 3-5 cm at 10 m in the real logs
         tol = max(5.0 * sp.range_sigma_m, 0.05)
-        q_ref = self._ref_q + q
-        self._ref_q = q_ref
-        self._ref_age += 1
-        if self._ref_age >= _REF_MAX_SCANS:
-            self._ref_renew = True
-        lam, vec = np.linalg.eigh(q_ref[:2, :2])
+        lam, vec = np.linalg.eigh(q[:2, :2])
         sig_u = math.sqrt(max(float(lam[1]), 0.0))
         if sig_u * math.sqrt(mo.scan_along_min_points) <= tol:
-            return pose, q  # the motion since the reference is known better than the points could tell
+            return pose, q  # the motion is known better than the points could tell
         u = np.ascontiguousarray(vec[:, 1])
         gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
-        self._ref_renew = True  # matched or not, this scan is the next reference
+        if points.shape[0] < mo.scan_along_min_points:
+            return pose, q
         c, s = math.cos(pose[2]), math.sin(pose[2])
         p_now = points[_densely_sampled(points, sp)] @ np.array([[c, s], [-s, c]]) + pose[:2]
         p_now = p_now[_in_view(p_now, self._prev_points, gate + tol)]
@@ -925,21 +910,14 @@ class Localizer:
         r = (var + mo.scan_match_sigma_xy_m**2) * np.eye(3)
         target = pose.copy()
         target[:2] += shift * u
-        fused, q_post, d = _fuse(pose, q_ref, target, r, obs)
+        fused, q2, d = _fuse(pose, q, target, r, obs)
         if self.params.estimation.gate_sigma > 0 and d > self.params.estimation.gate_sigma:
             return pose, q
-        # the step's noise less what the match took out of the motion since the reference
-        lam2, vec2 = np.linalg.eigh(q - (q_ref - q_post))
-        return fused, (vec2 * np.maximum(lam2, 0.0)) @ vec2.T
+        return fused, q2
 
     def _remember_points(self, points, pose) -> None:
-        """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose`` and its view, as
-        the reference for the next scans, when the last reference has served."""
-        if not self._ref_renew and self._prev_points is not None:
-            return
-        self._ref_renew = False
-        self._ref_q = np.zeros((3, 3))
-        self._ref_age = 0
+        """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose`` and its view, for
+        the next scan."""
         if not np.isfinite(pose).all() or points.shape[0] < 2:
             self._prev_points = None
             return
@@ -1005,8 +983,6 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
-        if scan.odom_pose is not None or res.status is Status.OK:
-            self._ref_renew = True  # odometry, or the map fixed the pose: a new reference from the next scan on
         if scan.odom_pose is None:
             self._remember_points(res.points_xy, res.pose)
         jumped, self._jumped = self._jumped, False
