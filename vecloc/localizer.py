@@ -868,7 +868,7 @@ class Localizer:
                 best = (score, est_h)
         if best is None:
             if self._prev_points is not None and self.params.motion.scan_along_min_points > 0:
-                return self._along_between_scans(points, pose_cv, q_cv)
+                return self._along_between_scans(points, pose_cv, q_cv, open_=True)
             return pose_cv, q_cv
         est = best[1]
         mo = self.params.motion
@@ -877,10 +877,10 @@ class Localizer:
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
             pose, q = pose_cv, q_cv
         if self._prev_points is not None and mo.scan_along_min_points > 0:
-            pose, q = self._along_between_scans(points, pose, q)
+            pose, q = self._along_between_scans(points, pose, q, open_=est.observable.shape[0] < 3)
         return pose, q
 
-    def _along_between_scans(self, points, pose, q) -> tuple[np.ndarray, np.ndarray]:
+    def _along_between_scans(self, points, pose, q, *, open_: bool) -> tuple[np.ndarray, np.ndarray]:
         """Where the vectors leave the motion open in one direction (parallel walls only: a plain
         corridor), the motion along it from the points on surfaces across it that both scans see
         (:func:`_along_shift`), fused as one more observed direction."""
@@ -891,8 +891,8 @@ class Localizer:
         tol = max(5.0 * sp.range_sigma_m, 0.05)
         lam, vec = np.linalg.eigh(q[:2, :2])
         sig_u = math.sqrt(max(float(lam[1]), 0.0))
-        if sig_u * math.sqrt(mo.scan_along_min_points) <= tol:
-            return pose, q  # the motion is known better than the points could tell
+        if not open_ and sig_u * math.sqrt(mo.scan_along_min_points) <= tol:
+            return pose, q  # the vectors fixed the motion better than the points could tell
         u = np.ascontiguousarray(vec[:, 1])
         gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
         if points.shape[0] < mo.scan_along_min_points:
