@@ -14,6 +14,7 @@ from vecloc.cli import main
 from vecloc.localizer import Localizer, Status
 from vecloc.params import LocalizerParams
 from vecloc.sim.kidnap import kidnap, without_odometry
+from vecloc.sim.raycast import raycast
 from vecloc.sim.simulate import SimConfig, simulate_run
 from vecloc.sim.worlds import clean_world, cluttered_world
 
@@ -200,19 +201,8 @@ def _corridor_scan(x_sensor: float, half_width: float, end_x: float) -> tuple:
     end = np.array([[end_x, -h], [-5.0, h], [end_x, h]])
     vm = VectorMap(start, end)
     a = np.radians(np.arange(-90.0, 90.5, 1.0))
-    d = np.column_stack([np.cos(a), np.sin(a)])
-    best = np.full(a.size, np.inf)
-    for s, e in zip(start, end, strict=True):
-        # ray (x_sensor, 0) + r d against the segment s + t (e - s)
-        m = e - s
-        den = d[:, 0] * (-m[1]) - d[:, 1] * (-m[0])
-        rx, ry = s[0] - x_sensor, s[1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = (rx * (-m[1]) - ry * (-m[0])) / den
-            t = (d[:, 0] * ry - d[:, 1] * rx) / den
-        ok = (np.abs(den) > 1e-12) & (r > 0) & (t >= 0) & (t <= 1)
-        best = np.where(ok & (r < best), r, best)
-    ranges = np.where(best <= 30.0, best, np.nan)
+    best, _ = raycast((x_sensor, 0.0, 0.0), a, np.hstack([start, end]), 30.0)
+    ranges = np.where(np.isfinite(best), best, np.nan)
     return vm, Scan(0.0, a, ranges, max_range_m=30.0)
 
 
@@ -243,19 +233,9 @@ def test_a_far_end_wall_fixes_the_position_along_a_corridor():
 def _cast(start, end, x_sensor: float, step_deg: float = 0.5, max_range: float = 8.0) -> np.ndarray:
     """Points (robot frame) of a sensor at (x_sensor, 0) facing +x among the segments start -> end."""
     a = np.radians(np.arange(-90.0, 90.0 + step_deg / 2, step_deg))
-    d = np.column_stack([np.cos(a), np.sin(a)])
-    best = np.full(a.size, np.inf)
-    for s, e in zip(start, end, strict=True):
-        m = e - s
-        den = d[:, 0] * (-m[1]) - d[:, 1] * (-m[0])
-        rx, ry = s[0] - x_sensor, s[1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = (rx * (-m[1]) - ry * (-m[0])) / den
-            t = (d[:, 0] * ry - d[:, 1] * rx) / den
-        ok = (np.abs(den) > 1e-12) & (r > 0) & (t >= 0) & (t <= 1)
-        best = np.where(ok & (r < best), r, best)
-    keep = best <= max_range
-    return np.column_stack([best[keep] * d[keep, 0], best[keep] * d[keep, 1]])
+    r, _ = raycast((x_sensor, 0.0, 0.0), a, np.hstack([start, end]), max_range)
+    keep = np.isfinite(r)
+    return np.column_stack([r[keep] * np.cos(a[keep]), r[keep] * np.sin(a[keep])])
 
 
 def _walls(with_jamb: bool):

@@ -335,6 +335,12 @@ def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: Lo
     )
 
 
+def _to_map(points_xy: np.ndarray, pose) -> np.ndarray:
+    """Points (K, 2) in the robot frame placed in the map frame at ``pose`` (x, y, theta)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return points_xy @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], np.float64)
+
+
 @nb.njit(cache=True)
 def _shift_scores(pa, pb, seg, gate, radius, step):
     """Scores of the shifts ``s`` = -gate, -gate + step, ..., gate along a line: for each point of
@@ -622,9 +628,8 @@ def process_scan(
         # report matches against the caller's map: the original piece nearest each scan vector
         shown = matches
         if mm is not vm and len(matches):
-            c, s = math.cos(pose[2]), math.sin(pose[2])
             mid = 0.5 * (vectors.start_xy[matches.scan_index] + vectors.end_xy[matches.scan_index])
-            mid_map = mid @ np.array([[c, s], [-s, c]]) + pose[:2]
+            mid_map = _to_map(mid, pose)
             shown = Matches(
                 matches.scan_index,
                 view.original_index(matches.map_index, mid_map),
@@ -750,7 +755,7 @@ class Localizer:
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
-        self._prev_points: _LastScan | None = None  # its surfaces and view, for scan-to-scan matching
+        self._last_scan: _LastScan | None = None  # the last scan's surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
@@ -783,7 +788,7 @@ class Localizer:
         self._last_full_t = None
         self._typical_explained = math.nan
         self._prev_vectors = None
-        self._prev_points = None
+        self._last_scan = None
         self._twists.clear()
         self._jumped = True  # the pose was set, not moved: no velocity from it
 
@@ -867,25 +872,22 @@ class Localizer:
             if best is None or score > best[0]:
                 best = (score, est_h)
         if best is None:
-            if self._prev_points is not None and self.params.motion.scan_along_min_points > 0:
-                return self._along_between_scans(points, pose_cv, q_cv, open_=True)
-            return pose_cv, q_cv
+            return self._along_between_scans(points, pose_cv, q_cv, open_=True)
         est = best[1]
         mo = self.params.motion
         floor = np.diag([mo.scan_match_sigma_xy_m**2] * 2 + [mo.scan_match_sigma_theta_rad**2])
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
             pose, q = pose_cv, q_cv
-        if self._prev_points is not None and mo.scan_along_min_points > 0:
-            pose, q = self._along_between_scans(points, pose, q, open_=est.observable.shape[0] < 3)
-        return pose, q
+        return self._along_between_scans(points, pose, q, open_=est.observable.shape[0] < 3)
 
     def _along_between_scans(self, points, pose, q, *, open_: bool) -> tuple[np.ndarray, np.ndarray]:
         """Where the vectors leave the motion open in one direction (parallel walls only: a plain
         corridor), the motion along it from the points on surfaces across it that both scans see
         (:func:`_along_shift`), fused as one more observed direction."""
-        assert self._prev_points is not None
         sp, mo = self.params.segmentation, self.params.motion
+        if self._last_scan is None or mo.scan_along_min_points <= 0:
+            return pose, q
         # the kernel's radius: two scans sample a surface at different places, a beam spacing
         # apart, and far rough surfaces scatter by 3-5 cm at 10 m in the real logs
         tol = max(5.0 * sp.range_sigma_m, 0.05)
@@ -895,14 +897,11 @@ class Localizer:
             return pose, q  # the vectors fixed the motion better than the points could tell
         u = np.ascontiguousarray(vec[:, 1])
         gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
-        if points.shape[0] < mo.scan_along_min_points:
-            return pose, q
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        p_now = points[_densely_sampled(points, sp)] @ np.array([[c, s], [-s, c]]) + pose[:2]
-        p_now = p_now[_in_view(p_now, self._prev_points, gate + tol)]
+        p_now = _to_map(points[_densely_sampled(points, sp)], pose)
+        p_now = p_now[_in_view(p_now, self._last_scan, gate + tol)]
         if p_now.shape[0] < mo.scan_along_min_points:
             return pose, q
-        found = _along_shift(p_now, self._prev_points.surfaces, u, gate, tol, mo.scan_along_min_points)
+        found = _along_shift(p_now, self._last_scan.surfaces, u, gate, tol, mo.scan_along_min_points)
         if found is None:
             return pose, q
         shift, var, _ = found
@@ -919,13 +918,11 @@ class Localizer:
         """The scan's surfaces (:func:`_scan_surfaces`) in the map frame at ``pose`` and its view, for
         the next scan."""
         if not np.isfinite(pose).all() or points.shape[0] < 2:
-            self._prev_points = None
+            self._last_scan = None
             return
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        placed = points @ np.array([[c, s], [-s, c]]) + pose[:2]
         bearing = np.arctan2(points[:, 1], points[:, 0])
-        self._prev_points = _LastScan(
-            _scan_surfaces(placed, self.params.segmentation),
+        self._last_scan = _LastScan(
+            _scan_surfaces(_to_map(points, pose), self.params.segmentation),
             np.asarray(pose, np.float64).copy(),
             (float(bearing.min()), float(bearing.max())),
             float(np.hypot(points[:, 0], points[:, 1]).max()),
