@@ -121,3 +121,32 @@ def test_grid_index_equals_brute_force(seed, m):
             (hi[:, 0] >= box[0]) & (lo[:, 0] <= box[2]) & (hi[:, 1] >= box[1]) & (lo[:, 1] <= box[3])
         )
         assert idx.query_box(box).tolist() == brute.tolist()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), m=st.integers(1, 300), d=st.floats(0.01, 3.0))
+def test_explained_share_through_the_grid_equals_the_candidate_scan(seed, m, d):
+    # the tracker's fast path (grid cells within d of each point, filtered by the candidate
+    # region) counts exactly the points the plain loop over the region's candidates counts
+    from vecloc.matching import explained_fraction, explained_fraction_in
+
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-30, 30, (m, 2))
+    end = start + rng.normal(0, 4, (m, 2))
+    vm = VectorMap.from_segments(np.hstack([start, end]))
+    for _ in range(4):
+        pose = np.array([*rng.uniform(-35, 35, 2), rng.uniform(-np.pi, np.pi)])
+        # points near the walls, far from them and outside the map's extent
+        t = rng.uniform(0, 1, (40, 1))
+        k = rng.integers(0, m, 40)
+        near = start[k] + t * (end[k] - start[k]) + rng.normal(0, d, (40, 2))
+        far = rng.uniform(-45, 45, (40, 2))
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        world = np.vstack([near, far]) - pose[:2]
+        pts = np.column_stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1]])
+        h = rng.uniform(1, 30, 2)
+        box = np.array([pose[0] - h[0], pose[1] - h[1], pose[0] + h[0], pose[1] + h[1]])
+        slow = explained_fraction(pts, pose, vm, vm.index.query_box(box), d)
+        fast = explained_fraction_in(pts, pose, vm, box, d)
+        assert fast == slow
+        assert 0.0 <= fast <= 1.0

@@ -202,8 +202,9 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
     for k in range(n_pairs):
         nx = nrm[k, 0]
         ny = nrm[k, 1]
-        g_rho = np.zeros(3)
+        wk = w[k]
         ss = 0.0
+        g2 = 0.0  # the third component of the sum of the two end points' Jacobians
         for j in range(2):
             x = rel[k, j, 0]
             y = rel[k, j, 1]
@@ -211,29 +212,46 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
             ry = s * x + c * y
             vk = nx * (rx + tx) + ny * (ry + ty) - rho[k]
             ss += vk * vk
-            jac = np.array([nx, ny, -nx * ry + ny * rx])
+            # the Jacobian of v_kj in (x, y, phi)
+            j0 = nx
+            j1 = ny
+            j2 = -nx * ry + ny * rx
+            g2 += j2
+            jv = (j0, j1, j2)
             for i1 in range(3):
                 for i2 in range(3):
-                    h[i1, i2] += 2.0 * w[k] * jac[i1] * jac[i2]
-                    jj_w2[i1, i2] += 4.0 * w[k] * w[k] * jac[i1] * jac[i2]
-            h[2, 2] += 2.0 * w[k] * vk * (-(nx * rx + ny * ry))
+                    jj = jv[i1] * jv[i2]
+                    h[i1, i2] += 2.0 * wk * jj
+                    jj_w2[i1, i2] += 4.0 * wk * wk * jj
+            h[2, 2] += 2.0 * wk * vk * (-(nx * rx + ny * ry))
             # dh/dr (3 x 2): 2 w (J dv/dr + e3 v dJ3/dr), dv/dr = n^T R, dJ3/dr = n^T R'
             dvx = nx * c + ny * s
             dvy = -nx * s + ny * c
             d3x = -nx * s + ny * c
             d3y = -nx * c - ny * s
-            gr = np.zeros((3, 2))
+            gr00 = 2.0 * wk * j0 * dvx
+            gr01 = 2.0 * wk * j0 * dvy
+            gr10 = 2.0 * wk * j1 * dvx
+            gr11 = 2.0 * wk * j1 * dvy
+            gr20 = 2.0 * wk * j2 * dvx + 2.0 * wk * vk * d3x
+            gr21 = 2.0 * wk * j2 * dvy + 2.0 * wk * vk * d3y
+            # sig_r += gr P gr^T
+            p00 = pcov[k, j, 0, 0]
+            p01 = pcov[k, j, 0, 1]
+            p10 = pcov[k, j, 1, 0]
+            p11 = pcov[k, j, 1, 1]
+            g0 = (gr00, gr10, gr20)
+            g1 = (gr01, gr11, gr21)
             for i1 in range(3):
-                gr[i1, 0] = 2.0 * w[k] * jac[i1] * dvx
-                gr[i1, 1] = 2.0 * w[k] * jac[i1] * dvy
-            gr[2, 0] += 2.0 * w[k] * vk * d3x
-            gr[2, 1] += 2.0 * w[k] * vk * d3y
-            sig_r += gr @ pcov[k, j] @ gr.T
-            for i1 in range(3):
-                g_rho[i1] -= 2.0 * w[k] * jac[i1]
+                a0 = g0[i1] * p00 + g1[i1] * p10
+                a1 = g0[i1] * p01 + g1[i1] * p11
+                for i2 in range(3):
+                    sig_r[i1, i2] += a0 * g0[i2] + a1 * g1[i2]
+        # the map vector's offset rho_k moves both end points' residuals: d h / d rho = -2 w sum_j J_j
+        gv = (-4.0 * wk * nx, -4.0 * wk * ny, -2.0 * wk * g2)
         for i1 in range(3):
             for i2 in range(3):
-                sig_m[i1, i2] += map_var * g_rho[i1] * g_rho[i2]
+                sig_m[i1, i2] += map_var * gv[i1] * gv[i2]
         res_rms[k] = math.sqrt(ss / 2.0)
         e_tot += w[k] * ss
         w_tot += 2.0 * w[k]
@@ -293,13 +311,18 @@ def _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, scan_idx, m_start, m_e
     return rel, nrm, rho, w, pcov
 
 
+_OBS_FULL = np.eye(3)
+_OBS_FULL.flags.writeable = False
+
+
 def _result(pose_pred, out) -> PoseEstimate:
     tx, ty, phi, cov, singular, ex, ey, res, cost, n_roots, _ = out
-    x0, y0, th0 = pose_pred[0], pose_pred[1], pose_pred[2]
-    observable = np.array([[ex, ey, 0.0], [0.0, 0.0, 1.0]]) if singular else np.eye(3)
+    x0, y0, th0 = float(pose_pred[0]), float(pose_pred[1]), float(pose_pred[2])
+    observable = np.array([[ex, ey, 0.0], [0.0, 0.0, 1.0]]) if singular else _OBS_FULL
     corr = np.array([tx, ty, phi])
     pose = np.array([x0 + tx, y0 + ty, math.atan2(math.sin(th0 + phi), math.cos(th0 + phi))])
-    ok = bool(n_roots > 0 and np.isfinite(cov).all() and np.isfinite(corr).all())
+    finite = math.isfinite(tx) and math.isfinite(ty) and math.isfinite(phi) and math.isfinite(float(cov.sum()))
+    ok = bool(n_roots > 0 and finite)
     return PoseEstimate(pose, corr, cov, observable, bool(singular), ok, res, float(cost), int(n_roots))
 
 

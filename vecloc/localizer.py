@@ -27,10 +27,10 @@ import numba as nb
 import numpy as np
 
 from vecloc.errors import EstimationError
-from vecloc.estimation import PoseEstimate, estimate_pairs, estimate_pose
+from vecloc.estimation import PoseEstimate, _prepare, _result, _solve, estimate_pairs, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import compose, interpolate_pose, relative, se2_exp, se2_log, wrap_angle
-from vecloc.matching import Matches, candidate_box, explained_fraction, match_at, match_points
+from vecloc.matching import Matches, _match, candidate_box, explained_fraction_in, match_at, match_points
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -152,16 +152,56 @@ def _gates(cov_pred, mp: MatchingParams) -> tuple[float, float, tuple[float, flo
     return angle, var_theta, grow
 
 
+@nb.njit(cache=True)
+def _max_range2(points) -> float:
+    best = 0.0
+    for i in range(points.shape[0]):
+        best = max(best, points[i, 0] * points[i, 0] + points[i, 1] * points[i, 1])
+    return best
+
+
+@nb.njit(cache=True)
+def _end_range2_quantile(start_xy, end_xy, q) -> float:
+    """The ``q`` quantile (lower element) of the squared ranges of the vectors' end points."""
+    n = start_xy.shape[0]
+    r2 = np.empty(2 * n)
+    for i in range(n):
+        r2[i] = start_xy[i, 0] * start_xy[i, 0] + start_xy[i, 1] * start_xy[i, 1]
+        r2[n + i] = end_xy[i, 0] * end_xy[i, 0] + end_xy[i, 1] * end_xy[i, 1]
+    r2.sort()
+    return r2[int(q * (2 * n - 1))]
+
+
 def _reach_m(points: np.ndarray, max_range_m: float) -> float:
     """How far this scan sees: its farthest valid point (the candidate region need not reach
     further than the returns; an 80 m scanner indoors sees 10-30 m)."""
     if points.shape[0] == 0:
         return min(max_range_m, 1.0)
-    return min(max_range_m, float(np.sqrt((points**2).sum(1).max())) + 0.5)
+    return min(max_range_m, math.sqrt(_max_range2(points)) + 0.5)
+
+
+@functools.lru_cache(maxsize=8)
+def _model_cov_of(ep: EstimationParams) -> np.ndarray:
+    cov = np.diag([ep.model_sigma_xy_m**2, ep.model_sigma_xy_m**2, ep.model_sigma_theta_rad**2])
+    cov.flags.writeable = False
+    return cov
 
 
 def _model_cov(ep: EstimationParams) -> np.ndarray:
-    return np.diag([ep.model_sigma_xy_m**2, ep.model_sigma_xy_m**2, ep.model_sigma_theta_rad**2])
+    return _model_cov_of(ep)
+
+
+def _with_cov(est: PoseEstimate, cov: np.ndarray) -> PoseEstimate:
+    """``est`` with another covariance (``dataclasses.replace`` costs more than the whole estimate)."""
+    return PoseEstimate(
+        est.pose, est.correction, cov, est.observable, est.singular, est.ok, est.residual_rms_m, est.cost, est.n_roots
+    )
+
+
+def _max_var_xy(cov) -> float:
+    """The largest eigenvalue of the position block of ``cov`` (3 x 3 or 2 x 2), at least 0."""
+    a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+    return max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0)
 
 
 @nb.njit(cache=True)
@@ -186,13 +226,16 @@ def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
     n_bins = 2 * math.ceil(spread / (kernel / 2.0)) + 1
     res = 2.0 * spread / (n_bins - 1)
     votes = np.zeros(n_bins)
+    m_ang = np.empty(cand.shape[0])
+    for p in range(cand.shape[0]):
+        m_ang[p] = math.atan2(m_dir[cand[p], 1], m_dir[cand[p], 0])
     for i in range(s_dir.shape[0]):
         if s_len[i] < 0.3:
             continue
         a = math.atan2(s_dir[i, 1], s_dir[i, 0]) + pose_theta
         for p in range(cand.shape[0]):
             j = cand[p]
-            d = math.atan2(m_dir[j, 1], m_dir[j, 0]) - a
+            d = m_ang[p] - a
             d = math.atan2(math.sin(d), math.cos(d))
             if abs(d) > spread + 2.0 * kernel:
                 continue
@@ -225,11 +268,7 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
         return _ZERO_OFFSET, var_theta
     if k * math.sqrt(var_theta) <= mp.max_distance_m / mp.heading_search_range_m:
         return _ZERO_OFFSET, var_theta  # within one gate even at the farthest range judged
-    r2 = np.concatenate([(vectors.start_xy**2).sum(1), (vectors.end_xy**2).sum(1)])
-    r_far = min(
-        math.sqrt(max(float(np.partition(r2, int(0.9 * (r2.size - 1)))[int(0.9 * (r2.size - 1))]), 1e-6)),
-        mp.heading_search_range_m,
-    )
+    r_far = min(math.sqrt(max(_end_range2_quantile(vectors.start_xy, vectors.end_xy, 0.9), 1e-6)), mp.heading_search_range_m)
     spread = min(k * math.sqrt(var_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
     step = mp.max_distance_m / r_far
     if spread <= step:
@@ -256,7 +295,7 @@ def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerPar
         return None
     k = mp.gate_sigma
     r_med = float(np.median(np.sqrt((pts**2).sum(1))))
-    sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov_pred[:2, :2])[-1]), 0.0))
+    sig_xy = math.sqrt(_max_var_xy(cov_pred))
     gate = min(
         mp.max_distance_m + k * (sig_xy + r_med * math.sqrt(max(float(cov_pred[2, 2]), 0.0))), mp.max_distance_cap_m
     )
@@ -523,41 +562,107 @@ def _along_shift(p_now, q_prev, u, gate_m, radius_m, n_min) -> tuple[float, floa
     return None if peak < 0.0 else (shift, var, peak)
 
 
+@nb.njit(cache=True)
+def _nonzero_pairs(out_map, out_d2, keep):
+    n = 0
+    for i in range(out_map.shape[0]):
+        if out_map[i] >= 0 and keep[i]:
+            n += 1
+    si = np.empty(n, np.int64)
+    mi = np.empty(n, np.int64)
+    d2 = np.empty(n)
+    k = 0
+    for i in range(out_map.shape[0]):
+        if out_map[i] >= 0 and keep[i]:
+            si[k], mi[k], d2[k] = i, out_map[i], out_d2[i]
+            k += 1
+    return si, mi, d2
+
+
+@nb.njit(cache=True)
+def _solve_at(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var):
+    rel, nrm, rho, w, pcov = _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi)
+    return _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var)
+
+
+@nb.njit(cache=True)
+def _solved_ok(sol) -> bool:
+    tx, ty, phi, cov = sol[0], sol[1], sol[2], sol[3]
+    return sol[9] > 0 and np.isfinite(cov).all() and math.isfinite(tx) and math.isfinite(ty) and math.isfinite(phi)
+
+
+@nb.njit(cache=True)
+def _associate_nb(
+    pose_h, s_start, s_end, s_scov, s_ecov, w_all, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy,
+    var_theta, k2, cap_d2, refine_angle, refine_d2, min_matches, singular_ratio, map_var, max_residual,
+):  # fmt: skip
+    """:func:`_associate` in one compiled call (the same steps, in the same order)."""
+    n_s = s_start.shape[0]
+    out_map = np.empty(n_s, np.int64)
+    out_d2 = np.empty(n_s)
+    every = np.ones(n_s, dtype=np.bool_)
+    _match(pose_h, s_start, s_end, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, cap_d2,
+           out_map, out_d2)  # fmt: skip
+    si, mi, d2 = _nonzero_pairs(out_map, out_d2, every)
+    base = pose_h.copy()
+    if si.shape[0] < max(min_matches, 1):
+        none = (0.0, 0.0, 0.0, np.zeros((3, 3)), False, 1.0, 0.0, np.zeros(0), 0.0, 0, 0.0)
+        return False, si, mi, d2, base, none
+    sol = _solve_at(base, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var)
+    ok = _solved_ok(sol)
+    if ok and refine_d2 > 0.0:
+        th = base[2] + sol[2]
+        est_pose = np.array([base[0] + sol[0], base[1] + sol[1], math.atan2(math.sin(th), math.cos(th))])
+        _match(est_pose, s_start, s_end, cand, m_start, m_end, m_dir, refine_angle, refine_d2, cov_xy, 0.0, 0.0,
+               np.inf, out_map, out_d2)  # fmt: skip
+        si2, mi2, d22 = _nonzero_pairs(out_map, out_d2, every)
+        if si2.shape[0] >= min_matches:
+            sol2 = _solve_at(est_pose, s_start, s_end, s_scov, s_ecov, w_all, si2, m_start, m_end, mi2, singular_ratio,
+                             map_var)  # fmt: skip
+            if _solved_ok(sol2):
+                sol, si, mi, d2, base = sol2, si2, mi2, d22, est_pose
+    if ok:
+        res = sol[7]
+        n_bad = 0
+        for k in range(res.shape[0]):
+            if res[k] > max_residual:
+                n_bad += 1
+        if n_bad > 0 and res.shape[0] - n_bad >= min_matches:
+            th = base[2] + sol[2]
+            est_pose = np.array([base[0] + sol[0], base[1] + sol[1], math.atan2(math.sin(th), math.cos(th))])
+            keep = res <= max_residual
+            si3 = si[keep]
+            mi3 = mi[keep]
+            d23 = d2[keep]
+            sol3 = _solve_at(est_pose, s_start, s_end, s_scov, s_ecov, w_all, si3, m_start, m_end, mi3, singular_ratio,
+                             map_var)  # fmt: skip
+            if _solved_ok(sol3):
+                sol, si, mi, d2, base = sol3, si3, mi3, d23, est_pose
+    return True, si, mi, d2, base, sol
+
+
 def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp: MatchingParams, ep: EstimationParams):
     """Step 2 at ``pose_h``, then step 3: the closed-form estimate, a second matching pass at the
     estimate with a tighter gate, and a last estimate without pairs whose residual is implausible.
 
     Returns the matches and the estimate (None with fewer than ``estimation.min_matches`` pairs).
+    One compiled call (:func:`_associate_nb`): the per-call overhead of the steps was most of a scan's time.
     """
-    matches = match_at(
-        vectors,
-        pose_h,
-        mm,
-        cand,
-        max_angle,
-        mp.max_distance_m,
-        cov_xy=cov_pred[:2, :2],
-        gate_sigma=mp.gate_sigma,
-        var_theta=var_theta,
-        max_gate_m=max(mp.max_distance_cap_m, mp.max_distance_m),
-    )
-    if len(matches) < ep.min_matches:
+    n_cand = int(cand.shape[0])
+    if len(vectors) == 0:
+        return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), n_cand), None
+    cap = max(mp.max_distance_cap_m, mp.max_distance_m)
+    found, si, mi, d2, base, sol = _associate_nb(
+        np.asarray(pose_h, np.float64), vectors.start_xy, vectors.end_xy, vectors.start_cov, vectors.end_cov,
+        np.asarray(w, np.float64), cand, mm.start_xy, mm.end_xy, mm.unit_directions, float(max_angle),
+        mp.max_distance_m**2, np.asarray(cov_pred[:2, :2], np.float64), float(var_theta), mp.gate_sigma**2, cap**2,
+        float(mp.max_angle_rad), mp.refine_distance_m**2 if mp.refine_distance_m > 0 else 0.0, int(ep.min_matches),
+        float(ep.singular_ratio), ep.map_sigma_m**2, float(ep.max_residual_m),
+    )  # fmt: skip
+    matches = Matches(si, mi, d2, n_cand)
+    if not found:
         return matches, None
-    est = estimate_pairs(pose_h, vectors, w, matches.scan_index, mm, matches.map_index, ep)
-    if est.ok and mp.refine_distance_m > 0:
-        refined = match_at(vectors, est.pose, mm, cand, mp.max_angle_rad, mp.refine_distance_m)
-        if len(refined) >= ep.min_matches:
-            est2 = estimate_pairs(est.pose, vectors, w, refined.scan_index, mm, refined.map_index, ep)
-            if est2.ok:
-                est, matches = est2, refined
-    if est.ok:
-        bad = est.residual_rms_m > ep.max_residual_m
-        if bad.any() and (~bad).sum() >= ep.min_matches:
-            kept = matches.subset(~bad)
-            est3 = estimate_pairs(est.pose, vectors, w, kept.scan_index, mm, kept.map_index, ep)
-            if est3.ok:
-                est, matches = est3, kept
-    return matches, est
+    return matches, _result(base, sol)
 
 
 def process_scan(
@@ -613,7 +718,7 @@ def process_scan(
         if est_h is not None and est_h.ok:
             # how much of the whole scan the map explains there: a turned hypothesis must beat the
             # prediction's heading by the tolerance, and parallel pairs alone (a corridor) are too easily clutter
-            score = 1.0 if len(offsets) == 1 else explained_fraction(points[::stride], est_h.pose, mm, cand, dist_m)
+            score = 1.0 if len(offsets) == 1 else explained_fraction_in(points[::stride], est_h.pose, mm, box, dist_m)
             if dth != 0.0:
                 score -= params.tracking.explain_tolerance
                 if est_h.singular:
@@ -637,7 +742,7 @@ def process_scan(
                 matches.n_candidates,
             )
         if health is None:
-            health = explained_fraction(points[::stride], pose, mm, cand, params.tracking.explain_distance_m)
+            health = explained_fraction_in(points[::stride], pose, mm, box, params.tracking.explain_distance_m)
         t3 = time.perf_counter()
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
@@ -656,10 +761,10 @@ def process_scan(
     if est.singular and not from_points:
         est = _along_from_points(points, est, cov_pred, mm, cand, params) or est
     model = _model_cov(ep)
-    est = dataclasses.replace(est, cov=est.cov + model)
+    est = _with_cov(est, est.cov + model)
     corr = est.pose - pose_pred
     k = ep.gate_sigma
-    lim_m = max(ep.max_correction_m, k * math.sqrt(max(float(np.linalg.eigvalsh(cov_pred[:2, :2])[-1]), 0.0)))
+    lim_m = max(ep.max_correction_m, k * math.sqrt(_max_var_xy(cov_pred)))
     lim_rad = max(ep.max_correction_rad, k * math.sqrt(max(float(cov_pred[2, 2]), 0.0)))
     if math.hypot(corr[0], corr[1]) > lim_m or abs(wrap_angle(corr[2])) > lim_rad:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "correction too large")
@@ -671,8 +776,8 @@ def process_scan(
     # wrong pairs (a cabinet's face matched to the wall behind it) move the scan off its walls
     tol = params.tracking.explain_tolerance
     pts = points[::stride]
-    e_new = explained_fraction(pts, pose, mm, cand, params.tracking.explain_distance_m)
-    if tol < 1.0 and e_new < explained_fraction(pts, pose_pred, mm, cand, params.tracking.explain_distance_m) - tol:
+    e_new = explained_fraction_in(pts, pose, mm, box, params.tracking.explain_distance_m)
+    if tol < 1.0 and e_new < explained_fraction_in(pts, pose_pred, mm, box, params.tracking.explain_distance_m) - tol:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "the map explains the scan worse there")
     cov = _floor_cov(cov, model)
     reason = f"from {est.residual_rms_m.size} scan points (too few vectors)" if from_points else ""
@@ -1021,11 +1126,11 @@ class Localizer:
             return res
         # the scans agree: accept only if the map explains this scan better at the estimate
         view = self.map.matching_view.merged
-        cand = view.index.query_box(res.candidate_box)
+        box = res.candidate_box
         pts = res.points_xy[:: max(1, res.points_xy.shape[0] // _HEALTH_POINTS)]
         d = self.params.tracking.explain_distance_m
-        at_est = explained_fraction(pts, est.pose, view, cand, d)
-        if not at_est > explained_fraction(pts, res.predicted_pose, view, cand, d):
+        at_est = explained_fraction_in(pts, est.pose, view, box, d)
+        if not at_est > explained_fraction_in(pts, res.predicted_pose, view, box, d):
             return res
         self._pending = None
         xi = est.pose - res.predicted_pose
@@ -1040,7 +1145,7 @@ class Localizer:
 
     def _too_uncertain(self, cov) -> bool:
         tp = self.params.tracking
-        sig_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        sig_xy = math.sqrt(_max_var_xy(cov))
         return sig_xy > tp.lost_sigma_xy_m or math.sqrt(max(float(cov[2, 2]), 0.0)) > tp.lost_sigma_theta_rad
 
     def _judge(self, res: StepResult) -> StepResult:
@@ -1125,7 +1230,7 @@ class Localizer:
         r = _reach_m(points_xy, 1e9)
         box = np.array([pose[0] - r, pose[1] - r, pose[0] + r, pose[1] + r])
         pts = points_xy[:: max(1, points_xy.shape[0] // _HEALTH_POINTS)]
-        e = explained_fraction(pts, pose, view, view.index.query_box(box), self.params.tracking.explain_distance_m)
+        e = explained_fraction_in(pts, pose, view, box, self.params.tracking.explain_distance_m)
         return 0.0 if math.isnan(e) else e
 
     def _step_global(self, scan: Scan) -> StepResult:

@@ -17,12 +17,14 @@ import numpy as np
 
 from vecloc.extraction import ScanVectors
 from vecloc.params import MatchingParams
+from vecloc.spatial import _cell_range
 from vecloc.vmap import VectorMap
 
 __all__ = [
     "Matches",
     "candidate_box",
     "explained_fraction",
+    "explained_fraction_in",
     "match_full_search",
     "match_points",
     "match_vectors",
@@ -337,6 +339,51 @@ def explained_fraction(points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.
     if pts.shape[0] == 0:
         return math.nan
     hit = _explained(np.asarray(pose_xyt, np.float64), pts, cand, vm.start_xy, vm.end_xy, float(distance_m) ** 2)
+    return hit / pts.shape[0]
+
+
+@nb.njit(cache=True)
+def _explained_grid(pose, pts, box, lo, cell, nx, ny, cell_start, cell_items, bbox, m_start, m_end, d_max):
+    """:func:`_explained` over the segments whose bounding box overlaps ``box`` (the ids
+    ``GridIndex.query_box(box)`` returns), each point testing only the grid cells within ``d_max``."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    d2_max = d_max * d_max
+    hit = 0
+    for i in range(pts.shape[0]):
+        gx = pose[0] + c * pts[i, 0] - s * pts[i, 1]
+        gy = pose[1] + s * pts[i, 0] + c * pts[i, 1]
+        i0 = _cell_range(gx - d_max, lo[0], cell, nx)
+        i1 = _cell_range(gx + d_max, lo[0], cell, nx)
+        j0 = _cell_range(gy - d_max, lo[1], cell, ny)
+        j1 = _cell_range(gy + d_max, lo[1], cell, ny)
+        found = False
+        for jc in range(j0, j1 + 1):
+            for p in range(cell_start[jc * nx + i0], cell_start[jc * nx + i1 + 1]):
+                j = cell_items[p]
+                if not (bbox[j, 2] >= box[0] and bbox[j, 0] <= box[2] and bbox[j, 3] >= box[1] and bbox[j, 1] <= box[3]):
+                    continue
+                if _point_seg_d2(gx, gy, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1]) < d2_max:
+                    found = True
+                    break
+            if found:
+                break
+        if found:
+            hit += 1
+    return hit
+
+
+def explained_fraction_in(points_xy: np.ndarray, pose_xyt, vm: VectorMap, box: np.ndarray, distance_m: float) -> float:
+    """:func:`explained_fraction` with the map vectors of the candidate region ``box`` (xmin, ymin,
+    xmax, ymax), the same figure as with ``cand = vm.index.query_box(box)``, found through the map's grid index."""
+    pts = np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        return math.nan
+    g = vm.index
+    hit = _explained_grid(
+        np.asarray(pose_xyt, np.float64), pts, np.asarray(box, np.float64), g.origin_xy, g.cell_m, g.n_cells_xy[0],
+        g.n_cells_xy[1], g.cell_start, g.cell_items, g.seg_bbox, vm.start_xy, vm.end_xy, float(distance_m),
+    )  # fmt: skip
     return hit / pts.shape[0]
 
 
