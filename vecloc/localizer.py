@@ -27,10 +27,10 @@ import numba as nb
 import numpy as np
 
 from vecloc.errors import EstimationError
-from vecloc.estimation import PoseEstimate, _prepare, _result, _solve, estimate_pairs, estimate_pose
+from vecloc.estimation import PoseEstimate, _prepare, _result, _solve, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import compose, interpolate_pose, relative, se2_exp, se2_log, wrap_angle
-from vecloc.matching import Matches, _match, candidate_box, explained_fraction_in, match_at, match_points
+from vecloc.matching import Matches, _match, candidate_box, explained_fraction_in, match_points
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
@@ -268,7 +268,9 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
         return _ZERO_OFFSET, var_theta
     if k * math.sqrt(var_theta) <= mp.max_distance_m / mp.heading_search_range_m:
         return _ZERO_OFFSET, var_theta  # within one gate even at the farthest range judged
-    r_far = min(math.sqrt(max(_end_range2_quantile(vectors.start_xy, vectors.end_xy, 0.9), 1e-6)), mp.heading_search_range_m)
+    r_far = min(
+        math.sqrt(max(_end_range2_quantile(vectors.start_xy, vectors.end_xy, 0.9), 1e-6)), mp.heading_search_range_m
+    )
     spread = min(k * math.sqrt(var_theta), max(mp.max_angle_cap_rad, mp.max_angle_rad))
     step = mp.max_distance_m / r_far
     if spread <= step:

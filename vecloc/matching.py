@@ -361,7 +361,9 @@ def _explained_grid(pose, pts, box, lo, cell, nx, ny, cell_start, cell_items, bb
         for jc in range(j0, j1 + 1):
             for p in range(cell_start[jc * nx + i0], cell_start[jc * nx + i1 + 1]):
                 j = cell_items[p]
-                if not (bbox[j, 2] >= box[0] and bbox[j, 0] <= box[2] and bbox[j, 3] >= box[1] and bbox[j, 1] <= box[3]):
+                if not (
+                    bbox[j, 2] >= box[0] and bbox[j, 0] <= box[2] and bbox[j, 3] >= box[1] and bbox[j, 1] <= box[3]
+                ):
                     continue
                 if _point_seg_d2(gx, gy, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1]) < d2_max:
                     found = True
