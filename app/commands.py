@@ -82,6 +82,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--log", dest="log_path", help="replay this log (CARMEN, ROS bag, LMS200 capture, recording)")
     src.add_argument("--trial", default="corridor", choices=("corridor", "clean", "cluttered"), help="simulated trial")
     src.add_argument("--lms200", dest="lms200_port", metavar="PORT", help="live LMS200 on this serial port / pty")
+    p.add_argument("--scan-topic", default=None, help="ROS bags: the sensor_msgs/LaserScan topic (default: found)")
+    p.add_argument("--odom-topic", default=None, help="ROS bags: the nav_msgs/Odometry topic (default: found)")
     p.add_argument("--baud", type=int, default=500000, help="LMS200 baud rate (default 500000)")
     p.add_argument("--params", dest="params_path", help="parameter file (JSON or TOML) to start with")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
@@ -200,6 +202,8 @@ def _serve(args: argparse.Namespace) -> int:
         map_exclude_layers=_layers(args.exclude_layers),
         map_units=args.units,
         log_path=args.log_path,
+        scan_topic=args.scan_topic,
+        odom_topic=args.odom_topic,
         trial=args.trial,
         max_scans=args.max_scans,
         params_path=args.params_path,

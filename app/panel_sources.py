@@ -9,9 +9,12 @@ from pathlib import Path
 from app import security, sources
 from vecloc.errors import VeclocError
 
-__all__ = ["BAUDS", "MAP_UNITS", "SourcesPanel", "build"]
+__all__ = ["BAUDS", "FOUND", "MAP_UNITS", "NO_ODOMETRY", "SourcesPanel", "build"]
 
 BAUDS = ("500000", "38400", "19200", "9600")
+#: the topic dropdowns' first entries: the topic found by its type, and (odometry) none at all
+FOUND = "(found by type)"
+NO_ODOMETRY = "(none: laser only)"
 MAP_UNITS = ("from file", "mm", "cm", "m", "in", "ft")
 
 
@@ -31,6 +34,15 @@ class SourcesPanel:
         with gui.add_folder("Log replay"):
             self.gui_log_path = gui.add_text(
                 "Log file", self._box_path(cfg.log_path), hint="a path in the workspace; upload other files"
+            )
+            self.gui_scan_topic = gui.add_dropdown(
+                "Scan topic", (FOUND,), initial_value=FOUND, hint="ROS bags: the LaserScan topic (listed on Open log)"
+            )
+            self.gui_odom_topic = gui.add_dropdown(
+                "Odometry topic",
+                (FOUND, NO_ODOMETRY),
+                initial_value=FOUND,
+                hint="ROS bags: the Odometry topic; any log: none, to track from the laser alone",
             )
             self.gui_log_open = gui.add_button("Open log")
             self.gui_log_upload = gui.add_upload_button("Upload log", icon=None)
@@ -80,13 +92,13 @@ class SourcesPanel:
         def _(ev) -> None:
             path = dash.workspace.read_path(self.gui_log_path.value, "log file")
             self.gui_record.value = False
-            dash.open_replay(run().with_init(sources.load_replay(path)), use_map=False)
+            dash.open_replay(run().with_init(self.load_log(path)), use_map=False)
 
         @self.gui_log_upload.on_upload
         @g("Upload log")
         def _(ev) -> None:
             self.gui_record.value = False
-            dash.open_replay(run().with_init(sources.load_replay(dash.save_upload(ev))), use_map=False)
+            dash.open_replay(run().with_init(self.load_log(dash.save_upload(ev))), use_map=False)
 
         @self.gui_connect.on_click
         @g("LMS200")
@@ -138,6 +150,34 @@ class SourcesPanel:
         @g("Export")
         def _(ev) -> None:
             dash.export_current(self.gui_export_name.value.strip())
+
+    def load_log(self, path: Path, *, scan_topic: str | None = None, odom_topic: str | None = None) -> sources.Replay:
+        """A log as a replay with the topics chosen in the dropdowns (or given here: ``vecloc serve
+        --scan-topic / --odom-topic``). A ROS bag's laser scan and odometry topics fill the
+        dropdowns first (a choice no longer offered falls back to the topic found by type), so a bag
+        with several scan topics is refused with the list to choose from."""
+        scan_choice, odom_choice = str(self.gui_scan_topic.value), str(self.gui_odom_topic.value)
+        if scan_choice not in self.gui_scan_topic.options or odom_choice not in self.gui_odom_topic.options:
+            raise VeclocError("choose the topics from their lists")  # a browser can send any value
+        topics = sources.log_topics(path)
+        scan_opts, odom_opts = (FOUND,), (FOUND, NO_ODOMETRY)
+        if topics is not None:
+            scan_opts, odom_opts = (FOUND, *topics[0]), (FOUND, *topics[1], NO_ODOMETRY)
+        if scan_topic:
+            scan_opts, scan_choice = (*scan_opts, scan_topic) if scan_topic not in scan_opts else scan_opts, scan_topic
+        if odom_topic:
+            odom_opts, odom_choice = (*odom_opts, odom_topic) if odom_topic not in odom_opts else odom_opts, odom_topic
+        self.gui_scan_topic.options = scan_opts
+        self.gui_odom_topic.options = odom_opts
+        scan_choice = scan_choice if scan_choice in scan_opts else FOUND
+        odom_choice = odom_choice if odom_choice in odom_opts else FOUND
+        self.gui_scan_topic.value, self.gui_odom_topic.value = scan_choice, odom_choice
+        return sources.load_replay(
+            path,
+            scan_topic=None if scan_choice == FOUND else scan_choice,
+            odom_topic=None if odom_choice in (FOUND, NO_ODOMETRY) else odom_choice,
+            odometry=odom_choice != NO_ODOMETRY,
+        )
 
     def _load(self, path: Path) -> None:
         units = str(self.gui_map_units.value)

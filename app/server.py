@@ -63,6 +63,8 @@ class DashboardConfig:
     map_exclude_layers: tuple[str, ...] | None = None
     map_units: str | None = None  # DXF drawing units (None: from $INSUNITS)
     log_path: str | None = None
+    scan_topic: str | None = None  # ROS bags: the LaserScan topic (None: found by type)
+    odom_topic: str | None = None  # ROS bags: the Odometry topic (None: found by type)
     trial: str = "corridor"
     trial_speed_mps: float = 0.3
     max_scans: int | None = None
@@ -412,7 +414,10 @@ class Dashboard:
             if run is not None:
                 run.set_init(cfg.init_pose)
             if cfg.log_path:
-                self.open_replay(sources.load_replay(cfg.log_path, init_pose=cfg.init_pose), use_map=False)
+                replay = self.panels["sources"].load_log(
+                    Path(cfg.log_path), scan_topic=cfg.scan_topic, odom_topic=cfg.odom_topic
+                )
+                self.open_replay(dataclasses.replace(replay, **_init_fields(cfg.init_pose)), use_map=False)
             elif cfg.lms200_port:
                 self.panels["sources"].open_live(cfg.lms200_port, cfg.baud)
             else:
@@ -548,6 +553,13 @@ class Dashboard:
         if ":" in host:
             host = f"[{host}]"
         return f"http://{host}:{self.server.get_port()}/" + (f"?token={self.token}" if self.token else "")
+
+
+def _init_fields(init_pose) -> dict:
+    """The :class:`sources.Replay` fields for ``vecloc serve --init`` (a pose, ``"global"`` or None)."""
+    if init_pose == "global":
+        return {"init_global": True}
+    return {"init_pose": init_pose}
 
 
 def map_units_warning(vm: VectorMap, reach_m: float, dxf: bool) -> str:

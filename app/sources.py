@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import functools
 import itertools
 import logging
@@ -38,6 +39,7 @@ __all__ = [
     "builtin_trial",
     "lms200_scans",
     "load_replay",
+    "log_topics",
     "odometry_in_map",
 ]
 
@@ -169,21 +171,55 @@ class LogScans:
         raise TypeError("the scans of a streamed log are read in order: only [0], [-1] and [:n]")
 
 
-def load_replay(path: str | Path, *, init_pose=None, stream: bool = False) -> Replay:
+def log_topics(path: str | Path) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+    """A ROS bag's laser scan and odometry topics (sorted), or None for a log of another format."""
+    from vecloc.io.rosbag import LASER_SCAN, ODOMETRY, bag_topics, is_rosbag
+
+    p = Path(path)
+    head = b""
+    if p.is_file():
+        with open(p, "rb") as f:
+            head = f.read(16)
+    if not is_rosbag(p, head):
+        return None
+    topics = bag_topics(p)
+    return (
+        tuple(sorted(t for t, m in topics.items() if m == LASER_SCAN)),
+        tuple(sorted(t for t, m in topics.items() if m == ODOMETRY)),
+    )
+
+
+def load_replay(
+    path: str | Path,
+    *,
+    init_pose=None,
+    stream: bool = False,
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+    odometry: bool = True,
+) -> Replay:
     """A replay of any log vecloc reads (CARMEN, ROS bag, LMS200 capture, a dashboard recording).
 
     ``init_pose``: (x, y, theta), None (the first odometry pose) or ``"global"`` (no start pose:
     global localization finds it). ``stream``: the scans are a :class:`LogScans` (read in order,
-    never held: for an export), not a list."""
+    never held: for an export), not a list. ``scan_topic`` / ``odom_topic``: a ROS bag's topics
+    (None: found by type, as ``vecloc localize`` does); ``odometry=False``: the scans without their
+    odometry (the laser alone)."""
+    options = {k: v for k, v in (("scan_topic", scan_topic), ("odom_topic", odom_topic)) if v}
     if stream:
+        if options or not odometry:
+            raise SourceError("a streamed replay reads a log as it is (no topic choice, odometry kept)")
         streamed = LogScans(path)
         scans: list[Scan] | LogScans = streamed
         summary = streamed.summary
     else:
         from vecloc.logs import read_scans
 
-        scans, stats = read_scans(path)
+        scans, stats = read_scans(path, **options)
         summary = stats.summary()
+        if not odometry:
+            scans = [dataclasses.replace(s, odom_pose=None) for s in scans]
+            summary += "; odometry left out (laser only)"
     if isinstance(init_pose, str):
         if init_pose != "global":
             raise SourceError(f"initial pose must be x,y,theta or 'global', got {init_pose!r}")

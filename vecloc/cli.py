@@ -22,9 +22,24 @@ from vecloc.errors import VeclocError
 __all__ = ["main"]
 
 
-def _register_all(sub: argparse._SubParsersAction) -> None:
+def _command_word(argv: list[str]) -> str | None:
+    """The sub-command a command line names: its first word that is not an option of ``vecloc`` itself."""
+    for word in argv:
+        if word in ("-v", "--verbose"):
+            continue
+        return None if word.startswith("-") else word
+    return None
+
+
+def _register_all(sub: argparse._SubParsersAction, argv: list[str] | None = None) -> None:
+    """Each command's module registers its parser. A command line that names a command imports
+    only that command's module (the others import ezdxf, scipy and the whole core: a second or
+    more at every start); ``vecloc --help`` and unknown commands import them all."""
+    eps = sorted(entry_points(group="vecloc.commands"), key=lambda e: e.name)
+    word = _command_word(sys.argv[1:] if argv is None else argv)
+    named = [ep for ep in eps if ep.name == word]
     seen = set()
-    for ep in sorted(entry_points(group="vecloc.commands"), key=lambda e: e.name):
+    for ep in named or eps:
         if ep.value in seen:
             continue
         seen.add(ep.value)
@@ -120,7 +135,7 @@ def _command(argv: list[str] | None) -> int:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _register_all(sub)
+    _register_all(sub, argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"

@@ -26,7 +26,7 @@ from vecloc.errors import LogError
 from vecloc.logs import LogStats, register_reader
 from vecloc.scan import FLAG_NO_RETURN, FLAG_OK, OdomRecord, Scan
 
-__all__ = ["RosbagReader", "is_rosbag"]
+__all__ = ["LASER_SCAN", "ODOMETRY", "RosbagReader", "bag_topics", "is_rosbag"]
 
 log = logging.getLogger(__name__)
 
@@ -280,6 +280,22 @@ class RosbagReader:
         if not all(math.isfinite(v) for v in (x, y, th)):
             raise ValueError("odometry with a non-finite pose")
         return OdomRecord(_stamp(msg.header, t_ns), x, y, th)
+
+
+def bag_topics(path: str | os.PathLike[str]) -> dict[str, str]:
+    """Topic -> message type of every connection of a ROS1 or ROS2 bag, without reading a message
+    (to choose ``scan_topic`` / ``odom_topic``); raises :class:`LogError` for an unreadable bag."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    p = _bag_path(Path(path))
+    if not p.exists():
+        raise LogError(f"bag {p} does not exist")
+    try:
+        with AnyReader([p], default_typestore=get_typestore(Stores.LATEST)) as reader:
+            return {c.topic: c.msgtype for c in reader.connections}
+    except Exception as err:  # rosbags raises several unrelated types for unreadable bags
+        raise LogError(f"cannot read bag {p}: {_one_line(err)}") from err
 
 
 def is_rosbag(path: Path, head: bytes) -> bool:
