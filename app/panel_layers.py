@@ -6,7 +6,7 @@ from __future__ import annotations
 import html
 
 from app.mapedit_suggest import SUGGEST_COLORS
-from app.scene import COLORS, LAYERS, LEGEND, layer_color
+from app.scene_style import COLORS, LAYERS, LEGEND, layer_color
 from app.track import STATUS_COLORS
 
 __all__ = ["LayersPanel", "build", "legend_html"]

@@ -18,7 +18,8 @@ import viser
 from app.commands import _pose
 from app.export import _label, export_replay
 from app.plots import plot_series
-from app.scene import SceneView, hypothesis_segments
+from app.scene import SceneView
+from app.scene_geometry import hypothesis_segments
 from app.server import global_line, global_markdown, status_markdown
 from app.sources import LiveSource, Replay, builtin_trial
 from app.state import STATUS_COLORS, STATUS_NAMES, AppState, Frame

@@ -19,7 +19,8 @@ import pytest
 from conftest import open_dashboard
 
 from app.measure import CHROMIUM
-from app.scene import POINT_PX, pixel_size_m
+from app.scene_geometry import pixel_size_m
+from app.scene_style import POINT_PX
 from app.server import Dashboard, DashboardConfig
 
 pytestmark = [

@@ -18,7 +18,7 @@ import pytest
 from test_browser_trial_bugs import IMG, _box, _status, _wait, corridor_dashboard, dashboard_page, shot
 
 from app.measure import CHROMIUM
-from app.scene import COLORS
+from app.scene_style import COLORS
 from app.track import STATUS_COLORS
 
 pytestmark = [
