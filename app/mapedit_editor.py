@@ -35,8 +35,8 @@ from app.mapedit import (
     reoriented,
     snap_point,
     split,
-    validate,
 )
+from app.mapedit_validate import validate
 from vecloc.vmap import VectorMap, load_map, save_map
 
 __all__ = ["ImportOptions", "MapEditor", "import_map", "map_bytes", "same_vectors", "save_edited"]
