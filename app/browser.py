@@ -38,9 +38,7 @@ def install(client: viser.ClientHandle, dash=None) -> None:
     """The script, then the state it shows (the view mode, playing or not)."""
     run(client, _script())
     if dash is not None:
-        run_panel = dash.panels.get("run")
-        if run_panel is not None:
-            set_view(client, "3d" if run_panel.gui_orbit.value else "2d")
+        set_view(client, "3d" if dash.state.view_3d else "2d")
         set_playing(client, bool(dash.state.playing))
 
 

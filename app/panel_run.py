@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from app import browser
+from app.start import StartChoice
 from app.state import SPEEDS
 from app.status import global_markdown
 from vecloc.errors import VeclocError
@@ -133,6 +134,7 @@ class RunPanel:
 
         @self.gui_orbit.on_update
         def _(ev) -> None:
+            dash.state.view_3d = bool(ev.target.value)
             for c in list(dash.server.get_clients().values()):
                 browser.set_view(c, "3d" if ev.target.value else "2d")
                 if not ev.target.value:
@@ -162,6 +164,15 @@ class RunPanel:
                 hint="init global: no initial pose, the localizer finds it (restart, trials, logs and the LMS200)",
             )
             self.gui_restart = gui.add_button("Restart from initial pose")
+        self._showing = False
+        self._start_shown = dash.state.start
+        self._show_start(dash.state.start)
+
+        @self.gui_init_pose.on_update
+        @self.gui_init_global.on_update
+        def _(ev) -> None:
+            if not self._showing:  # a browser (or a script) changed them
+                dash.state.start = self._start_shown = self._start_from_controls()  # the other panels read it
 
         @self.gui_pose_estimate.on_click
         def _(ev) -> None:
@@ -190,9 +201,8 @@ class RunPanel:
         @self.gui_restart.on_click
         @g("Restart")
         def _(ev) -> None:
-            glob = bool(self.gui_init_global.value)
-            x, y, deg = (float(v) for v in self.gui_init_pose.value)
-            pose = (x, y, math.radians(deg))
+            start = dash.state.start = self._start_from_controls()
+            glob, pose = start.global_, start.pose
             st = dash.state
             if st.live is not None:
                 st.reset_live("global" if glob else pose)
@@ -213,17 +223,20 @@ class RunPanel:
             "2D Pose Estimate", f"the localizer starts again at {x:.2f} m, {y:.2f} m, {math.degrees(th):.1f} deg"
         )
 
-    def set_init(self, init) -> None:
-        """The initial pose controls as the command line says (a pose in radians, or ``"global"``)."""
-        if init == "global":
-            self.gui_init_global.value = True
-        elif init is not None:
-            x, y, th = (float(v) for v in init)
+    def _show_start(self, start: StartChoice) -> None:
+        """The initial pose controls as ``start`` says (a change they report sets the same choice)."""
+        x, y, th = start.pose
+        self._showing = True  # the controls' own update callbacks leave the choice as it is
+        try:
             self.gui_init_pose.value = (x, y, math.degrees(th))
+            self.gui_init_global.value = start.global_
+        finally:
+            self._showing = False
+        self._start_shown = start
 
-    def with_init(self, replay):
-        """The replay started as the GUI says: with global localization when it is ticked."""
-        return dataclasses.replace(replay, init_global=True) if self.gui_init_global.value else replay
+    def _start_from_controls(self) -> StartChoice:
+        x, y, deg = (float(v) for v in self.gui_init_pose.value)
+        return StartChoice((x, y, math.radians(deg)), bool(self.gui_init_global.value))
 
     # -- Where am I? -------------------------------------------------------------------------------
     def _build_global(self) -> None:
@@ -318,9 +331,9 @@ class RunPanel:
                 self.gui_timeline.value = st.frame.index + 1
         if st.replay is not None and st.replay is not self._replay_seen:
             self._replay_seen = rep = st.replay
-            x, y, th = (float(v) for v in rep.start_pose)
-            self.gui_init_pose.value = (x, y, math.degrees(th))
-            self.gui_init_global.value = bool(rep.init_global)
+            st.start = StartChoice(tuple(float(v) for v in rep.start_pose), bool(rep.init_global))
+        if st.start is not self._start_shown:
+            self._show_start(st.start)
         if st.playing != self._playing_sent:
             self._playing_sent = st.playing
             for c in list(self.dash.server.get_clients().values()):

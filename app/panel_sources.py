@@ -33,7 +33,7 @@ class SourcesPanel:
             self.gui_trial_go = gui.add_button("Run trial")
         with gui.add_folder("Log replay"):
             self.gui_log_path = gui.add_text(
-                "Log file", self._box_path(cfg.log_path), hint="a path in the workspace; upload other files"
+                "Log file", dash.workspace.box_text(cfg.log_path), hint="a path in the workspace; upload other files"
             )
             self.gui_scan_topic = gui.add_dropdown(
                 "Scan topic", (FOUND,), initial_value=FOUND, hint="ROS bags: the LaserScan topic (listed on Open log)"
@@ -76,15 +76,13 @@ class SourcesPanel:
             )
             self.gui_export = gui.add_button("Export this run as a static page")
 
-        run = lambda: dash.panels["run"]  # noqa: E731  (built before this panel)
-
         @self.gui_trial_go.on_click
         @g("Simulated trial")
         def _(ev) -> None:
             dash.notify("Simulated trial", f"simulating the {self.gui_trial.value} world ...")
             self.gui_record.value = False
             dash.open_trial(
-                str(self.gui_trial.value), speed_mps=float(self.gui_trial_speed.value), adjust=run().with_init
+                str(self.gui_trial.value), speed_mps=float(self.gui_trial_speed.value), adjust=dash.state.start.apply
             )
 
         @self.gui_log_open.on_click
@@ -92,13 +90,13 @@ class SourcesPanel:
         def _(ev) -> None:
             path = dash.workspace.read_path(self.gui_log_path.value, "log file")
             self.gui_record.value = False
-            dash.open_replay(run().with_init(self.load_log(path)), use_map=False)
+            dash.open_replay(dash.state.start.apply(self.load_log(path)), use_map=False)
 
         @self.gui_log_upload.on_upload
         @g("Upload log")
         def _(ev) -> None:
             self.gui_record.value = False
-            dash.open_replay(run().with_init(self.load_log(dash.save_upload(ev))), use_map=False)
+            dash.open_replay(dash.state.start.apply(self.load_log(dash.save_upload(ev))), use_map=False)
 
         @self.gui_connect.on_click
         @g("LMS200")
@@ -191,15 +189,8 @@ class SourcesPanel:
         )
 
     def open_live(self, port: str, baud: int) -> None:
-        run = self.dash.panels["run"]
-        if run.gui_init_global.value:
-            pose = "global"  # no initial pose: global localization finds it
-        else:
-            import math
-
-            x, y, deg = (float(v) for v in run.gui_init_pose.value)
-            pose = (x, y, math.radians(deg))
-        self.dash.open_live_source(sources.lms200_scans(port, baud), pose)
+        """The LMS200 on ``port``, started as the Run tab says (its initial pose, or global localization)."""
+        self.dash.open_live_source(sources.lms200_scans(port, baud), self.dash.state.start.live_init())
 
     def _set_recording(self, on: bool) -> None:
         dash, live = self.dash, self.dash.state.live
@@ -221,14 +212,6 @@ class SourcesPanel:
             raise
         p = live.start_recording(path)
         dash.notify("Record", f"recording to {dash.workspace.shown(p)}")
-
-    def _box_path(self, path: str | None) -> str:
-        """A path from the command line as a path box shows it: relative to the workspace when inside it."""
-        if not path:
-            return ""
-        p = Path(path).resolve()
-        ws = self.dash.workspace
-        return ws.shown(p) if p.is_relative_to(ws.root) else str(p)
 
     def refresh(self) -> None:
         vm = self.dash.state.map

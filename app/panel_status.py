@@ -3,8 +3,6 @@ progress bar, and what the dashboard is doing while it loads."""
 
 from __future__ import annotations
 
-import numpy as np
-
 from app.status import health_html, status_markdown
 
 __all__ = ["StatusPanel", "build"]
@@ -42,12 +40,6 @@ class StatusPanel:
         shown = prog if running else 0.0
         if abs(self.gui_progress.value - shown) > 0.5:
             self.gui_progress.value = shown
-        tuning = dash.panels.get("tuning")
-        if lat and tuning is not None:
-            tuning.gui_latency.content = (
-                f"Change -> scene sent: **{lat[-1]:.1f} ms** (median {np.median(lat):.1f}, max {max(lat):.1f}, "
-                f"{len(lat)} changes)"
-            )
 
     def _set_status(self, text: str) -> None:
         if text != self._status_text:

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from app import security
 from vecloc.errors import VeclocError
 from vecloc.params import field_specs
@@ -27,6 +29,7 @@ class TuningPanel:
         self._syncing = False
         gui, g = dash.server.gui, dash.guard
         self.gui_latency = gui.add_markdown("")
+        self._latency_shown: tuple[int, float] | None = None
         self.gui_auto = gui.add_checkbox(
             "Re-run replay on change", True, hint="re-run the whole replay in the background after each change"
         )
@@ -40,7 +43,7 @@ class TuningPanel:
         with gui.add_folder("Parameter files"):
             self.gui_params_path = gui.add_text(
                 "File",
-                dash.panels["sources"]._box_path(dash.config.params_path) or "params.json",
+                dash.workspace.box_text(dash.config.params_path) or "params.json",
                 hint="a .json or .toml file in the workspace",
             )
             self.gui_params_save = gui.add_button("Save")
@@ -149,6 +152,14 @@ class TuningPanel:
             self._syncing = False
 
     def refresh(self) -> None:
+        lat = self.dash.latencies_ms
+        if lat and (len(lat), lat[-1]) != self._latency_shown:
+            self._latency_shown = (len(lat), lat[-1])
+            ms = list(lat)
+            self.gui_latency.content = (
+                f"Change -> scene sent: **{ms[-1]:.1f} ms** (median {np.median(ms):.1f}, max {max(ms):.1f}, "
+                f"{len(ms)} changes)"
+            )
         if self.ab is not None:
             self.ab.refresh()
 

@@ -100,6 +100,14 @@ class Workspace:
         except ValueError:
             return p.name
 
+    def box_text(self, path: str | os.PathLike[str] | None) -> str:
+        """A path from the command line as a path box shows it: relative to the workspace when
+        inside it, else whole (empty for None)."""
+        if not path:
+            return ""
+        p = Path(path).resolve()
+        return self.shown(p) if p.is_relative_to(self.root) else str(p)
+
     def _check_suffix(self, p: Path, what: str, suffixes: tuple[str, ...] | None) -> None:
         if suffixes and p.suffix.lower() not in suffixes:
             raise PathRefused(f"{what}: the file name must end in {' or '.join(suffixes)}")

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from app import security, sources
+from app.start import StartChoice
 from vecloc.errors import VeclocError
 from vecloc.vmap import VectorMap, load_map
 
@@ -145,7 +146,6 @@ class DashboardSources:
         if cfg.params_path:
             self.apply_params(lambda: self.state.load_params_file(cfg.params_path))
         self.state.set_speed(cfg.speed)
-        run = self.panels.get("run")
         try:
             if cfg.map_path:
                 self.load_map_file(
@@ -154,8 +154,7 @@ class DashboardSources:
                     exclude_layers=list(cfg.map_exclude_layers) if cfg.map_exclude_layers else None,
                     units=cfg.map_units,
                 )
-            if run is not None:
-                run.set_init(cfg.init_pose)
+            self.state.start = StartChoice.of(cfg.init_pose)  # the Run tab shows it
             if cfg.log_path:
                 replay = self.panels["sources"].load_log(
                     Path(cfg.log_path), scan_topic=cfg.scan_topic, odom_topic=cfg.odom_topic

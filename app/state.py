@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from app.sources import LiveSource, Replay, odometry_in_map
+from app.start import StartChoice
 from app.state_compute import ComputeMixin
 from app.state_views import ViewsMixin
 from app.track import (
@@ -100,6 +101,8 @@ class AppState(ComputeMixin, ViewsMixin):
         self._rerun_due: float | None = None
         self.replay: Replay | None = None
         self.growing = False  # the replay on screen is a prefix; the rest comes by extend_replay
+        self.start = StartChoice()  # how the next source starts (the Run tab's initial pose)
+        self.view_3d = False  # the 3D orbit view asked for (else the locked top-down view)
         self.live: LiveSource | None = None
         self.track = Track()
         self.index = 0
