@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import least_squares
 
@@ -87,6 +87,7 @@ def test_closed_form_equals_brute_force(seed, n):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 100_000), n=st.integers(1, 8))
+@example(seed=59319, n=4)  # the root's polish once took whole turns: the correction read 829 rad
 def test_singular_case_equals_brute_force_across_the_vectors(seed, n):
     rng = np.random.default_rng(seed)
     true = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)])

@@ -173,6 +173,8 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
             if df == 0.0:
                 break
             phi -= f / df
+        # a flat stretch (df near 0) can throw a step by whole turns: the angle, not the count
+        phi = math.atan2(math.sin(phi), math.cos(phi))
         c = math.cos(phi)
         s = math.sin(phi)
         f = p3 * (c * c - s * s) + (p2 - p1) * c * s + w2 * c - w1 * s
