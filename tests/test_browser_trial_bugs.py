@@ -37,6 +37,14 @@ def shot(page, name: str) -> None:
     """A screenshot for docs/dashboard.md, only when asked (CI leaves the tree alone)."""
     if os.environ.get("VECLOC_SCREENSHOTS") == "1":
         IMG.mkdir(exist_ok=True)
+        page.wait_for_timeout(2500)  # viser fades a new scene in
+        # headless Chromium renders WebGL in software, and viser says so in a notification: not
+        # what a user with a GPU sees
+        page.evaluate(
+            """() => { for (const n of document.querySelectorAll('[class*="Notification-root"]'))
+                 if (n.textContent.includes('Software WebGL')) { const b = n.querySelector('button'); if (b) b.click(); } }"""
+        )
+        page.wait_for_timeout(500)
         page.screenshot(path=str(IMG / f"{name}.png"))
 
 
