@@ -21,7 +21,6 @@ from dataclasses import asdict, dataclass
 
 import numba as nb
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -769,6 +768,8 @@ def orient_from_seeds(
     xy = seg[sid, 0:2] + t[:, None] * (seg[sid, 2:4] - seg[sid, 0:2])
     ij = np.floor((xy - lo) / cell).astype(np.int64)
     occupied[ij[:, 1], ij[:, 0]] = True
+    from scipy import ndimage  # here, not at import: it alone takes 0.3 s to import
+
     labels, _ = ndimage.label(~occupied)  # 4-connected free space
     seed_ij = np.floor((seeds - lo) / cell).astype(np.int64)
     seed_labels = []
