@@ -82,7 +82,7 @@ def _paced(scans, rate_hz: float, duration_s: float):
 
 def _live_figures(dash: Dashboard, src: sources.LiveSource, duration_s: float) -> dict:
     backlog_max = 0
-    dash._open_live_source(src, init_pose=(0.0, 0.0, 0.0))
+    dash.open_live_source(src, init_pose=(0.0, 0.0, 0.0))
     t_end = time.monotonic() + duration_s
     while time.monotonic() < t_end and (src.running or not src.started):
         backlog_max = max(backlog_max, src.slot.backlog)
@@ -121,7 +121,7 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
                 f"background re-run of the whole replay: {st.rerun_seconds:.2f} s ({n / max(st.rerun_seconds, 1e-9):.0f} scans/s)"
             )
             # 1. parameter change -> scene sent
-            dash._show(st.seek(n // 3))
+            dash.show(st.seek(n // 3))
             rng = np.random.default_rng(0)
             changes = [
                 ("segmentation", "max_gap_m", lambda: float(rng.uniform(0.1, 0.5))),
@@ -133,14 +133,14 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
             for i in range(n_changes):
                 stage, name, draw = changes[i % len(changes)]
                 v = draw()
-                dash._apply_params(lambda stage=stage, name=name, v=v: st.set_param(stage, name, v))
+                dash.apply_params(lambda stage=stage, name=name, v=v: st.set_param(stage, name, v))
                 time.sleep(0.01)
             lat = np.array(dash.latencies_ms)
             print(
                 f"param change -> scene sent: median {np.median(lat):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, "
                 f"max {lat.max():.2f} ms over {len(lat)} changes (auto re-run on)"
             )
-            dash._apply_params(st.reset_params)
+            dash.apply_params(st.reset_params)
             if page is not None:  # the same through the browser: key presses on a slider
                 page.get_by_role("tab", name="Tuning").click()
                 label = page.get_by_text("max_gap_m [m]", exact=True)
@@ -159,7 +159,7 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
                         f"median {np.median(lat):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, max {lat.max():.2f} ms "
                         f"over {len(lat)} changes"
                     )
-                dash._apply_params(st.reset_params)
+                dash.apply_params(st.reset_params)
             # 2. replay speed: first pass (the background run computes ahead of the playback), then
             # on a computed run
             rep = st.replay
@@ -185,7 +185,7 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
             run_for(10.0)
             st.wait_rerun(120.0)
             st.auto_rerun = False
-            dash._show(st.seek(0))
+            dash.show(st.seek(0))
             print("replay of the computed run:")
             for speed in (10.0, 100.0):
                 run_for(speed)

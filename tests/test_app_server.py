@@ -111,3 +111,19 @@ def test_a_simulated_world_file_loads_its_walls_as_the_map(dash):
     assert set(vm.layer_names[i] for i in set(vm.layer_ids.tolist())) == {"WALLS"}
     assert len(vm) == len(old)  # the same 60 walls as the built-in clean world
     dash.set_map(old, "back")
+
+
+def test_the_live_figures_of_serve_measure(dash):
+    # `vecloc serve --measure`'s live part: a paced source at 37.5 Hz for 1 s through the dashboard
+    from app import measure, sources
+
+    scans = dash.state.replay.scans[:50]
+    src = sources.LiveSource("paced 37.5 Hz", lambda: measure._paced(scans, 37.5, 1.0))
+    try:
+        fig = measure._live_figures(dash, src, 1.5)
+    finally:  # the module's trial again (the live run closed itself)
+        dash.open_replay(sources.builtin_trial("clean", max_scans=200), use_map=False)
+    assert fig["error"] == ""
+    assert 30 <= fig["received"] <= 40  # 37.5 scans in 1 s
+    assert fig["processed"] + fig["dropped"] >= fig["received"] - 1
+    assert fig["backlog_max"] <= 1  # one place: never a queue
