@@ -309,9 +309,14 @@ def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
         # the same words as ``map convert`` / ``map info``: a log given as a map is named as such
         raise MapError(f"map file {p}: unknown map format {p.suffix or '(none)'!r}; use .dxf or .json")
     if p.suffix.lower() == ".dxf":
-        from vecloc.dxf import read_dxf
+        from vecloc.mapcache import cached_read
 
-        vm = read_dxf(p, **dxf_options)
+        def read(path, **options):
+            from vecloc.dxf import read_dxf  # ezdxf and the clean-up, only when the plan is not cached
+
+            return read_dxf(path, **options)
+
+        vm = cached_read(p, read, **dxf_options)
         report = vm.meta.get("dxf") or {}
         missing = [w for w in report.get("warnings", []) if "matches no layer" in w]
         if missing:
