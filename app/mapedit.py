@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vecloc import mapclean
 from vecloc.errors import MapError, ParameterError
 from vecloc.vmap import VectorMap
 
@@ -302,6 +301,8 @@ def merged_collinear(vm: VectorMap, index: int, dist_tol_m: float, angle_tol_rad
     more joins it. The merged vector takes the position of ``index`` in the order (shifted down by
     the members removed before it). Returns (map, index of the merged vector, vectors merged into it).
     """
+    from vecloc import mapclean  # imported when used: scipy and its kernels cost a start half a second
+
     i = _index(vm, index)
     seg = vm.segments
     ids = vm.layer_ids
@@ -360,6 +361,8 @@ def merged_collinear(vm: VectorMap, index: int, dist_tol_m: float, angle_tol_rad
 
 def merged_all_collinear(vm: VectorMap, dist_tol_m: float, angle_tol_rad: float) -> tuple[VectorMap, int]:
     """Every group of collinear touching vectors merged (:func:`vecloc.mapclean.merge_collinear`, repeated)."""
+    from vecloc import mapclean  # imported when used: scipy and its kernels cost a start half a second
+
     seg, ids = vm.segments, vm.layer_ids
     for _ in range(10):
         seg, ids, n, _ = mapclean.merge_collinear(seg, ids, dist_tol_m, angle_tol_rad)
@@ -375,6 +378,8 @@ def reoriented(vm: VectorMap, seed_xy, cell_m: float = 0.05) -> tuple[VectorMap,
     reachable from the point without crossing a vector, on a ``cell_m`` grid). Vectors it does not
     reach keep their direction, and no vector is added or removed.
     """
+    from vecloc import mapclean  # imported when used: scipy and its kernels cost a start half a second
+
     p = _xy(seed_xy, "the free-space point")
     if len(vm) == 0:
         return vm, {"flipped_vectors": 0}

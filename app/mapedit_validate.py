@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vecloc import mapclean
 from vecloc.vmap import VectorMap
 
 __all__ = ["crossings", "parse_layers", "parse_points", "validate"]
@@ -29,6 +28,8 @@ def crossings(seg: np.ndarray, tol_m: float = 1e-6) -> tuple[np.ndarray, np.ndar
     finite = np.isfinite(seg).all(axis=1)
     if np.count_nonzero(finite) < 2:
         return np.zeros((0, 2), np.int64), np.zeros((0, 2))
+    from vecloc import mapclean  # imported when used: scipy and its kernels cost a start half a second
+
     fid = np.flatnonzero(finite)
     pairs = mapclean.candidate_pairs(seg[fid], tol_m)
     if pairs.shape[0] == 0:

@@ -222,56 +222,81 @@ def measure(cfg: DashboardConfig, *, n_changes: int = 200, live_s: float = 10.0)
     return 0
 
 
-def first_frame(args: tuple[str, ...] = ("--paused",)) -> float:
+def first_frame(args: tuple[str, ...] = ("--paused",), *, warm_browser: bool = False) -> float:
     """Seconds from starting ``vecloc serve`` to its first meaningful frame (a status line with a
     scan) in headless Chromium, printed with the time the server first answered HTTP, and when the
     page had its canvas and its controls. The browser is up before the server starts, and opens the
-    page once, as soon as the server answers (a reload on a timeout would count the page twice)."""
+    page once, as soon as the server answers (a reload on a timeout would count the page twice).
+
+    ``warm_browser``: the browser has opened the dashboard before, as a trial user's has (one
+    profile and one port for a first, unmeasured round and the measured one: the browser's HTTP
+    and script caches are warm); else a fresh profile (every script parsed and compiled anew)."""
+    import shutil
+    import tempfile
+
+    from playwright.sync_api import sync_playwright
+
+    port = free_port()
+    with sync_playwright() as p:
+        if not warm_browser:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                return _first_frame_round(b.new_page(), port, args, quiet=False)
+            finally:
+                b.close()
+        profile = tempfile.mkdtemp(prefix="vecloc-chromium-")
+        try:
+            ctx = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                _first_frame_round(ctx.new_page(), port, args, quiet=True)  # the browser meets the page
+                return _first_frame_round(ctx.new_page(), port, args, quiet=False)
+            finally:
+                ctx.close()
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+def _first_frame_round(page, port: int, args: tuple[str, ...], *, quiet: bool) -> float:
     import re
     import subprocess
     import sys
     import urllib.request
 
-    from playwright.sync_api import sync_playwright
-
-    port = free_port()
     url = f"http://127.0.0.1:{port}/"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        page = b.new_page()
-        t0 = time.monotonic()
-        cmd = [sys.executable, "-m", "vecloc.cli", "serve", "--port", str(port), *args]
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            while True:
-                if proc.poll() is not None:
-                    raise RuntimeError(f"`vecloc serve` ended with {proc.returncode}")
-                try:
-                    with urllib.request.urlopen(url, timeout=5) as r:
-                        r.read(1)
-                    break
-                except OSError:
-                    time.sleep(0.02)
-            t_http = time.monotonic() - t0
-            page.goto(url, wait_until="commit", timeout=60_000)
-            seen: dict[str, float] = {}
-            while "frame" not in seen:
-                body = page.evaluate("document.body ? document.body.innerText : ''")
-                now = time.monotonic() - t0
-                if "canvas" not in seen and page.evaluate("!!document.querySelector('canvas')"):
-                    seen["canvas"] = now
-                if "controls" not in seen and "Transport" in body:
-                    seen["controls"] = now
-                if re.search(r"scan \d+ / \d+", body):
-                    seen["frame"] = now
-                page.wait_for_timeout(20)
-            t = seen["frame"]
+    t0 = time.monotonic()
+    cmd = [sys.executable, "-m", "vecloc.cli", "serve", "--port", str(port), *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"`vecloc serve` ended with {proc.returncode}")
+            try:
+                with urllib.request.urlopen(url, timeout=5) as r:
+                    r.read(1)
+                break
+            except OSError:
+                time.sleep(0.02)
+        t_http = time.monotonic() - t0
+        page.goto(url, wait_until="commit", timeout=60_000)
+        seen: dict[str, float] = {}
+        while "frame" not in seen:
+            body = page.evaluate("document.body ? document.body.innerText : ''")
+            now = time.monotonic() - t0
+            if "canvas" not in seen and page.evaluate("!!document.querySelector('canvas')"):
+                seen["canvas"] = now
+            if "controls" not in seen and "Transport" in body:
+                seen["controls"] = now
+            if re.search(r"scan \d+ / \d+", body):
+                seen["frame"] = now
+            page.wait_for_timeout(20)
+        t = seen["frame"]
+        if not quiet:
             print(
                 f"server answers {t_http:.2f} s, canvas {seen.get('canvas', t):.2f} s, controls "
                 f"{seen.get('controls', t):.2f} s, first meaningful frame {t:.2f} s after `vecloc serve {' '.join(args)}`"
             )
-        finally:
-            proc.terminate()
-            proc.wait(10)
-            b.close()
+    finally:
+        page.close()
+        proc.terminate()
+        proc.wait(10)
     return t

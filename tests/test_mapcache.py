@@ -96,3 +96,27 @@ def test_an_unwritable_cache_changes_nothing(tmp_path, cache):
     cache.write_text("a file where the folder would be")  # the cache cannot be made
     vm = load_map(plan)
     assert len(vm) > 0 and cache.is_file()
+
+
+def test_a_hit_brings_the_matchers_view_without_the_clean_up_code(tmp_path, cache):
+    plan = tmp_path / "plan.dxf"
+    doc = ezdxf.new()
+    doc.header["$INSUNITS"] = 6
+    msp = doc.modelspace()
+    # one wall in three touching pieces on three layers: the plan keeps them, the matcher merges them
+    for (x0, x1), layer in zip(((0, 2), (2, 4), (4, 7)), ("WALLS", "DOORS", "GLASS")):
+        msp.add_line((x0, 0), (x1, 0), dxfattribs={"layer": layer})
+    msp.add_line((7, 0), (7, 5), dxfattribs={"layer": "WALLS"})
+    doc.saveas(plan)
+    fresh = load_map(plan).matching_view
+    assert len(fresh.merged) < len(fresh.source)  # something merged
+    probe = (
+        "import sys, json; from vecloc.vmap import load_map; v = load_map(sys.argv[1]).matching_view; "
+        "print(json.dumps([v.merged.segments.tolist(), v.origin.tolist(), 'vecloc.mapclean' in sys.modules]))"
+    )
+    env = {"XDG_CACHE_HOME": str(cache.parents[1]), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", probe, str(plan)], capture_output=True, text=True, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    seg, origin, clean_up_loaded = json.loads(out.stdout)
+    assert np.array_equal(np.asarray(seg), fresh.merged.segments) and origin == fresh.origin.tolist()
+    assert not clean_up_loaded

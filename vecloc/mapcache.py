@@ -1,5 +1,5 @@
-"""A cache of DXF plans read as vector maps, so that a plan is parsed and cleaned once per content
-and reading options, not at every start (``ezdxf``, the clean-up and their compiled kernels take
+"""A cache of DXF plans read as vector maps (with the matcher's view of them), so that a plan is
+parsed and cleaned once per content and reading options, not at every start (``ezdxf``, the clean-up and their compiled kernels take
 most of a second even for a small plan).
 
 Entries live in ``$XDG_CACHE_HOME/vecloc/maps`` (default ``~/.cache/vecloc/maps``; ``VECLOC_CACHE=0``
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vecloc.vmap import VectorMap
+from vecloc.vmap import VectorMap, restore_matching_view
 
 __all__ = ["cache_dir", "cached_read"]
 
@@ -63,11 +63,17 @@ def _load(entry: Path, source: Path) -> VectorMap | None:
             ids = np.asarray(z["layer_ids"], np.int32)
             names = tuple(json.loads(str(z["layer_names"])))
             meta = json.loads(str(z["meta"]))
+            view = np.asarray(z["view_segments"], np.float64) if bool(z["view_merged"]) else None
+            origin = np.asarray(z["view_origin"], np.int64)
     except Exception as err:  # a damaged or foreign entry is a miss, never an error
         log.debug("map cache entry %s not used: %s", entry, err)
         return None
     meta["source"] = str(source)  # the same content may be read from another path
-    return VectorMap(seg[:, :2], seg[:, 2:], ids, names, meta)
+    vm = VectorMap(seg[:, :2], seg[:, 2:], ids, names, meta)
+    if origin.shape != (len(vm),) or (view is not None and (view.ndim != 2 or view.shape[1] != 4)):
+        return None
+    restore_matching_view(vm, view, origin)
+    return vm
 
 
 def _store(entry: Path, vm: VectorMap) -> None:
@@ -77,12 +83,16 @@ def _store(entry: Path, vm: VectorMap) -> None:
         fd, tmp = tempfile.mkstemp(dir=entry.parent, prefix=".tmp-", suffix=".npz")
         try:
             with os.fdopen(fd, "wb") as f:
+                view = vm.matching_view  # the matcher's view too: a hit needs no clean-up code
                 np.savez(
                     f,
                     segments=vm.segments,
                     layer_ids=vm.layer_ids,
                     layer_names=np.array(json.dumps(list(vm.layer_names))),
                     meta=np.array(meta),
+                    view_merged=np.array(view.merged is not vm),
+                    view_segments=view.merged.segments,
+                    view_origin=view.origin,
                 )
             os.replace(tmp, entry)
         except BaseException:

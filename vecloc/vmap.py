@@ -294,10 +294,22 @@ def _matching_view(vm: VectorMap) -> MatchingView:
         view_map = VectorMap.from_segments(merged_seg, drop_invalid=True)
         if len(view_map) != merged_seg.shape[0]:  # a merged vector fell on another one: no merge at all
             view_map, origin = vm, np.arange(m, dtype=np.int64)
+    return _view_of(vm, view_map, origin)
+
+
+def _view_of(vm: VectorMap, view_map: VectorMap, origin) -> MatchingView:
     members: list[list[int]] = [[] for _ in range(len(view_map))]
-    for i, j in enumerate(origin.tolist()):
+    for i, j in enumerate(np.asarray(origin).tolist()):
         members[j].append(i)
     return MatchingView(vm, view_map, np.asarray(origin, np.int64), tuple(tuple(g) for g in members))
+
+
+def restore_matching_view(vm: VectorMap, merged_segments: np.ndarray | None, origin: np.ndarray) -> None:
+    """Give ``vm`` the matching view computed before (its merged segments, or None when nothing
+    merged, and ``origin``), as :attr:`VectorMap.matching_view` would compute it (a map read from
+    the cache does not need the clean-up's code to be matched)."""
+    view_map = vm if merged_segments is None else VectorMap(merged_segments[:, :2], merged_segments[:, 2:])
+    vm.__dict__["matching_view"] = _view_of(vm, view_map, origin)  # the cached_property's own slot
 
 
 def load_map(path: str | os.PathLike[str], **dxf_options) -> VectorMap:
