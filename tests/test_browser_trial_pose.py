@@ -96,9 +96,16 @@ def test_follow_robot_while_paused_with_the_step_buttons_and_a_typed_scan(dash, 
     _wait("one back", lambda: dash.state.index == 42 and _status(page)[0] == 43, 10, page)
     _wait("the camera over the robot", over_robot, 10, page)
     box = _box(page, "Scan")
-    box.fill("251")
-    box.press("Enter")
-    _wait("scan 251", lambda: dash.state.index == 250, 10, page)
+    _wait("the Scan box at the robot", lambda: box.input_value() == "43", 10, page)
+    for attempt in range(3):  # on a loaded machine the box's own update can land between typing and Enter
+        box.fill("251")
+        box.press("Enter")
+        try:
+            _wait("scan 251", lambda: dash.state.index == 250, 5, page)
+            break
+        except AssertionError:
+            if attempt == 2:
+                raise
     assert not dash.state.playing
     _wait("the status line", lambda: _status(page)[0] == 251, 10, page)
     _wait("the camera over the robot at scan 251", over_robot, 10, page)
