@@ -181,14 +181,11 @@ def _reach_m(points: np.ndarray, max_range_m: float) -> float:
 
 
 @functools.lru_cache(maxsize=8)
-def _model_cov_of(ep: EstimationParams) -> np.ndarray:
+def _model_cov(ep: EstimationParams) -> np.ndarray:
+    """The model error's covariance (read-only: one array per parameter set)."""
     cov = np.diag([ep.model_sigma_xy_m**2, ep.model_sigma_xy_m**2, ep.model_sigma_theta_rad**2])
     cov.flags.writeable = False
     return cov
-
-
-def _model_cov(ep: EstimationParams) -> np.ndarray:
-    return _model_cov_of(ep)
 
 
 def _with_cov(est: PoseEstimate, cov: np.ndarray) -> PoseEstimate:
@@ -565,17 +562,18 @@ def _along_shift(p_now, q_prev, u, gate_m, radius_m, n_min) -> tuple[float, floa
 
 
 @nb.njit(cache=True)
-def _nonzero_pairs(out_map, out_d2, keep):
+def _nonzero_pairs(out_map, out_d2):
+    """The matched pairs of a :func:`vecloc.matching._match` output: scan ids, map ids, dist^2."""
     n = 0
     for i in range(out_map.shape[0]):
-        if out_map[i] >= 0 and keep[i]:
+        if out_map[i] >= 0:
             n += 1
     si = np.empty(n, np.int64)
     mi = np.empty(n, np.int64)
     d2 = np.empty(n)
     k = 0
     for i in range(out_map.shape[0]):
-        if out_map[i] >= 0 and keep[i]:
+        if out_map[i] >= 0:
             si[k], mi[k], d2[k] = i, out_map[i], out_d2[i]
             k += 1
     return si, mi, d2
@@ -585,6 +583,13 @@ def _nonzero_pairs(out_map, out_d2, keep):
 def _solve_at(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var):
     rel, nrm, rho, w, pcov = _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi)
     return _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var)
+
+
+@nb.njit(cache=True)
+def _pose_after(base, sol):
+    """The pose a solution about ``base`` corrects to (its heading wrapped, as ``PoseEstimate.pose``)."""
+    th = base[2] + sol[2]
+    return np.array([base[0] + sol[0], base[1] + sol[1], math.atan2(math.sin(th), math.cos(th))])
 
 
 @nb.njit(cache=True)
@@ -602,10 +607,9 @@ def _associate_nb(
     n_s = s_start.shape[0]
     out_map = np.empty(n_s, np.int64)
     out_d2 = np.empty(n_s)
-    every = np.ones(n_s, dtype=np.bool_)
     _match(pose_h, s_start, s_end, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy, var_theta, k2, cap_d2,
            out_map, out_d2)  # fmt: skip
-    si, mi, d2 = _nonzero_pairs(out_map, out_d2, every)
+    si, mi, d2 = _nonzero_pairs(out_map, out_d2)
     base = pose_h.copy()
     if si.shape[0] < max(min_matches, 1):
         none = (0.0, 0.0, 0.0, np.zeros((3, 3)), False, 1.0, 0.0, np.zeros(0), 0.0, 0, 0.0)
@@ -613,26 +617,20 @@ def _associate_nb(
     sol = _solve_at(base, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var)
     ok = _solved_ok(sol)
     if ok and refine_d2 > 0.0:
-        th = base[2] + sol[2]
-        est_pose = np.array([base[0] + sol[0], base[1] + sol[1], math.atan2(math.sin(th), math.cos(th))])
+        est_pose = _pose_after(base, sol)
         _match(est_pose, s_start, s_end, cand, m_start, m_end, m_dir, refine_angle, refine_d2, cov_xy, 0.0, 0.0,
                np.inf, out_map, out_d2)  # fmt: skip
-        si2, mi2, d22 = _nonzero_pairs(out_map, out_d2, every)
+        si2, mi2, d22 = _nonzero_pairs(out_map, out_d2)
         if si2.shape[0] >= min_matches:
             sol2 = _solve_at(est_pose, s_start, s_end, s_scov, s_ecov, w_all, si2, m_start, m_end, mi2, singular_ratio,
                              map_var)  # fmt: skip
             if _solved_ok(sol2):
                 sol, si, mi, d2, base = sol2, si2, mi2, d22, est_pose
     if ok:
-        res = sol[7]
-        n_bad = 0
-        for k in range(res.shape[0]):
-            if res[k] > max_residual:
-                n_bad += 1
-        if n_bad > 0 and res.shape[0] - n_bad >= min_matches:
-            th = base[2] + sol[2]
-            est_pose = np.array([base[0] + sol[0], base[1] + sol[1], math.atan2(math.sin(th), math.cos(th))])
-            keep = res <= max_residual
+        keep = ~(sol[7] > max_residual)  # (not <=: a NaN residual is kept, as estimate_pairs' callers do)
+        n_kept = int(keep.sum())
+        if n_kept < keep.shape[0] and n_kept >= min_matches:
+            est_pose = _pose_after(base, sol)
             si3 = si[keep]
             mi3 = mi[keep]
             d23 = d2[keep]
