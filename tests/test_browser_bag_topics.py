@@ -13,9 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import open_dashboard
 from rosbags.typesys import Stores, get_typestore
-from test_browser_trial_bugs import _box, _choose, _status, _wait
+from test_browser_trial_bugs import _box, _choose, _status, _wait, corridor_dashboard, dashboard_page
 
 from app.measure import CHROMIUM
 from app.server import Dashboard, DashboardConfig
@@ -83,21 +82,15 @@ def _write_bag(path: Path) -> None:
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
     ws = tmp_path_factory.mktemp("ws")
-    _write_bag(ws / "two-lasers.bag")
-    d = Dashboard(DashboardConfig(port=0, trial="corridor", max_scans=300, paused=True, workspace=str(ws)))
-    d.start()
-    d.state.wait_rerun(60)
-    yield d
-    d.stop()
+    with corridor_dashboard(ws, lambda d: _write_bag(ws / "two-lasers.bag")) as d:
+        d.state.wait_rerun(60)
+        yield d
 
 
 @pytest.fixture(scope="module")
 def page(dash, browser):
-    p, errors = open_dashboard(browser, f"http://127.0.0.1:{dash.server.get_port()}/", height=1000)
-    _status(p)
-    yield p
-    assert errors == [], errors
-    p.close()
+    with dashboard_page(dash, browser) as p:
+        yield p
 
 
 def _options(page, label: str) -> list[str]:

@@ -30,6 +30,14 @@ def _plan(path: Path, width: float = 9.0) -> None:
     doc.saveas(path)
 
 
+def _probe(code: str, plan: Path, cache: Path, home: Path) -> str:
+    """``code`` run in a fresh interpreter on ``plan`` with the cache at ``cache``: its output."""
+    env = {"XDG_CACHE_HOME": str(cache.parents[1]), "PATH": "/usr/bin:/bin", "HOME": str(home)}
+    out = subprocess.run([sys.executable, "-c", code, str(plan)], capture_output=True, text=True, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
 def _same(a, b) -> None:
     assert np.array_equal(a.segments, b.segments)
     assert np.array_equal(a.layer_ids, b.layer_ids) and a.layer_names == b.layer_names
@@ -66,10 +74,7 @@ def test_a_hit_does_not_import_the_dxf_reader(tmp_path, cache):
         "import sys; from vecloc.vmap import load_map; vm = load_map(sys.argv[1]); "
         "print(len(vm), 'ezdxf' in sys.modules, 'vecloc.dxf' in sys.modules)"
     )
-    env = {"XDG_CACHE_HOME": str(cache.parents[1]), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-c", probe, str(plan)], capture_output=True, text=True, env=env, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    n, ezdxf_loaded, reader_loaded = out.stdout.split()
+    n, ezdxf_loaded, reader_loaded = _probe(probe, plan, cache, tmp_path).split()
     assert int(n) == len(load_map(plan)) and ezdxf_loaded == "False" and reader_loaded == "False"
 
 
@@ -114,9 +119,6 @@ def test_a_hit_brings_the_matchers_view_without_the_clean_up_code(tmp_path, cach
         "import sys, json; from vecloc.vmap import load_map; v = load_map(sys.argv[1]).matching_view; "
         "print(json.dumps([v.merged.segments.tolist(), v.origin.tolist(), 'vecloc.mapclean' in sys.modules]))"
     )
-    env = {"XDG_CACHE_HOME": str(cache.parents[1]), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-c", probe, str(plan)], capture_output=True, text=True, env=env, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    seg, origin, clean_up_loaded = json.loads(out.stdout)
+    seg, origin, clean_up_loaded = json.loads(_probe(probe, plan, cache, tmp_path))
     assert np.array_equal(np.asarray(seg), fresh.merged.segments) and origin == fresh.origin.tolist()
     assert not clean_up_loaded
