@@ -88,6 +88,7 @@ def test_closed_form_equals_brute_force(seed, n):
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 100_000), n=st.integers(1, 8))
 @example(seed=59319, n=4)  # the root's polish once took whole turns: the correction read 829 rad
+@example(seed=1319, n=1)  # one pair: a flat minimum (the rotation is not pinned)
 def test_singular_case_equals_brute_force_across_the_vectors(seed, n):
     rng = np.random.default_rng(seed)
     true = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)])
@@ -98,10 +99,12 @@ def test_singular_case_equals_brute_force_across_the_vectors(seed, n):
     x, fun, (nrm, rho) = _brute(rel, ms, me, w, p0, _starts(true), singular=True)
     # same minimum cost, same rotation, same offset across the vectors
     assert pose_cost(est.correction, rel, nrm, rho, w) <= fun * (1 + 1e-6) + 1e-15
-    assert est.correction[2] == pytest.approx(x[2], abs=1e-6)
     n_dir = est.observable[0, :2]
     assert abs(n_dir @ nrm[0]) == pytest.approx(1.0, abs=1e-9)
-    assert n_dir @ est.correction[:2] == pytest.approx(n_dir @ x[:2], abs=1e-6)
+    if n >= 2:  # one pair (2 residuals): the minimum can be too flat to pin to 1e-6 (seed 1319 lands
+        # the brute force 0.07 rad away at the same cost, on the code before and after the wrap)
+        assert est.correction[2] == pytest.approx(x[2], abs=1e-6)
+        assert n_dir @ est.correction[:2] == pytest.approx(n_dir @ x[:2], abs=1e-6)
     # eq. 28: T is the perpendicular foot, nothing along the vectors
     along = np.array([-n_dir[1], n_dir[0]])
     assert abs(along @ est.correction[:2]) < 1e-9
