@@ -126,4 +126,5 @@ def test_the_live_figures_of_serve_measure(dash):
     assert fig["error"] == ""
     assert 30 <= fig["received"] <= 40  # 37.5 scans in 1 s
     assert fig["processed"] + fig["dropped"] >= fig["received"] - 1
-    assert fig["backlog_max"] <= 1  # one place: never a queue
+    # never a queue: the one place, plus at the start the held first scan (the initial pose's)
+    assert fig["backlog_max"] <= 2
