@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vecloc.geometry import line_crossings
 from vecloc.vmap import VectorMap
 
 __all__ = ["crossings", "parse_layers", "parse_points", "validate"]
@@ -22,23 +23,42 @@ if TYPE_CHECKING:
 
 
 # -- validation ----------------------------------------------------------------------------------
+_ALL_PAIRS_MAX = 1500  # up to this many vectors every pair is tested directly (numpy, no grid)
+
+
 def crossings(seg: np.ndarray, tol_m: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """(P, 2) pairs of vectors whose interiors cross (not at or near an end point), and the (P, 2) points."""
     seg = np.asarray(seg, np.float64)
     finite = np.isfinite(seg).all(axis=1)
     if np.count_nonzero(finite) < 2:
         return np.zeros((0, 2), np.int64), np.zeros((0, 2))
-    from vecloc import mapclean  # imported when used: scipy and its kernels cost a start half a second
-
     fid = np.flatnonzero(finite)
-    pairs = mapclean.candidate_pairs(seg[fid], tol_m)
+    if fid.size <= _ALL_PAIRS_MAX:
+        pairs = _overlapping_boxes(seg[fid], tol_m)
+    else:  # the grid of the clean-up: imported when needed (scipy and its kernels cost a start 0.5 s)
+        from vecloc import mapclean
+
+        pairs = mapclean.candidate_pairs(seg[fid], tol_m)
     if pairs.shape[0] == 0:
         return np.zeros((0, 2), np.int64), np.zeros((0, 2))
     i, j = fid[pairs[:, 0]], fid[pairs[:, 1]]
-    p, r, t, w, ok, len_i, len_j = mapclean.line_crossings(seg, i, j)
-    cross = ok & (t * len_i > tol_m) & (t * len_i < len_i - tol_m) & (w * len_j > tol_m) & (w * len_j < len_j - tol_m)
+    p, r, t, w, ok, len_i, len_j = line_crossings(seg, i, j)
+    with np.errstate(invalid="ignore"):  # parallel pairs: t and w are not numbers (ok is False)
+        ti, wj = t * len_i, w * len_j
+        cross = ok & (ti > tol_m) & (ti < len_i - tol_m) & (wj > tol_m) & (wj < len_j - tol_m)
     pts = p[cross] + t[cross, None] * r[cross]
-    return np.stack([i[cross], j[cross]], axis=1), pts
+    order = np.lexsort((j[cross], i[cross]))  # the same order whichever way the pairs were found
+    return np.stack([i[cross], j[cross]], axis=1)[order], pts[order]
+
+
+def _overlapping_boxes(seg: np.ndarray, tol_m: float) -> np.ndarray:
+    """(P, 2) pairs i < j of segments whose bounding boxes, grown by ``tol_m``, overlap (a superset
+    of the pairs that cross)."""
+    lo = np.minimum(seg[:, 0:2], seg[:, 2:4]) - tol_m
+    hi = np.maximum(seg[:, 0:2], seg[:, 2:4]) + tol_m
+    i, j = np.triu_indices(seg.shape[0], 1)
+    keep = (lo[i] <= hi[j]).all(axis=1) & (lo[j] <= hi[i]).all(axis=1)
+    return np.stack([i[keep], j[keep]], axis=1)
 
 
 def validate(vm: VectorMap, tol_m: float = 1e-6) -> tuple[Finding, ...]:

@@ -34,7 +34,7 @@ import viser
 from app import browser, panels, security, sources
 from app.config import DashboardConfig
 from app.scene import SceneView
-from app.server_sources import FIRST_FRAME_WAIT_S, FOLLOW_SPAN_M, TRIAL_FIRST_SCANS, DashboardSources  # noqa: F401
+from app.server_sources import FIRST_FRAME_WAIT_S, FOLLOW_SPAN_M, TRIAL_FIRST_SCANS, DashboardSources
 from app.state import AppState, Frame
 from app.status import global_line, global_markdown, status_markdown  # noqa: F401  (re-exported)
 from vecloc.errors import VeclocError
@@ -250,6 +250,13 @@ class Dashboard(DashboardSources):
         """Start the loop; it opens the configured (or default) source first. ``wait``: return once
         that source is open (``vecloc serve`` does not wait: the page explains the wait)."""
         self._thread = threading.Thread(target=self._run, name="dashboard", daemon=True)
+        if wait:
+            self.state.rerun_gate.set()
+        else:  # re-runs wait for the first browser's first frame, at most FIRST_FRAME_WAIT_S
+            self.state.rerun_gate.clear()
+            gate = threading.Timer(FIRST_FRAME_WAIT_S, self.state.rerun_gate.set)
+            gate.daemon = True
+            gate.start()
         self._thread.start()
         if wait:
             self._opened.wait()
@@ -310,6 +317,7 @@ class Dashboard(DashboardSources):
             self._guard("Camera")(place)()
             if self.state.frame is not None:
                 self._served.set()
+                self.state.rerun_gate.set()
 
         # the browser applies its initial camera when it has the scene: place it again after that
         threading.Timer(0.8, again).start()

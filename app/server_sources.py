@@ -177,6 +177,7 @@ class DashboardSources:
             self.loading = ""
             self._opened.set()
             self.refresh_panels(force=True)
+            self.server.flush()  # the status of the first frame goes out now, not with the next batch
 
 
 def _init_fields(init_pose) -> dict:

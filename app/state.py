@@ -99,6 +99,10 @@ class AppState(ComputeMixin, ViewsMixin):
         self.tick_budget_s = tick_budget_s
         self.rerun_delay_s = rerun_delay_s
         self._rerun_due: float | None = None
+        # background re-runs start once this is set (the dashboard holds them until a browser has
+        # its first frame: a re-run would compete with that frame for the interpreter)
+        self.rerun_gate = threading.Event()
+        self.rerun_gate.set()
         self.replay: Replay | None = None
         self.growing = False  # the replay on screen is a prefix; the rest comes by extend_replay
         self.start = StartChoice()  # how the next source starts (the Run tab's initial pose)

@@ -229,6 +229,9 @@ class ComputeMixin:
     def _rerun(self, replay: Replay, vm, params, version, bg: Track, cancel: threading.Event, resets) -> None:
         """The whole replay through one localizer (as ``vecloc localize``), started again at each
         pose adopted from global localization."""
+        while not self.rerun_gate.wait(0.1):
+            if cancel.is_set():
+                return
         t0 = time.perf_counter()
         try:
             loc = self._new_localizer(replay.localizer_init, vm=vm, params=params)

@@ -118,6 +118,23 @@ def test_background_rerun_matches_the_core_with_the_new_parameters(trial):
     np.testing.assert_allclose(st.frame.result.pose, ref[50].pose, atol=1e-12)
 
 
+def test_a_rerun_waits_for_its_gate_and_a_cancelled_one_never_runs(trial):
+    # `vecloc serve` holds re-runs until the first browser has its first frame
+    st, _ = make_state(trial, auto_rerun=True)
+    assert st.wait_rerun(30.0)
+    st.rerun_gate.clear()
+    st.set_param("matching", "max_angle_rad", 0.1)
+    assert not st.wait_rerun(0.5) and st.rerunning
+    assert not (st.track.version == st.version).all()  # the old run is still on screen
+    first = st._bg_thread
+    st.set_param("matching", "max_angle_rad", 0.12)  # cancels the held one
+    first.join(2.0)
+    assert not first.is_alive()
+    st.rerun_gate.set()
+    assert st.wait_rerun(30.0)
+    assert (st.track.version == st.version).all() and st.rerun_progress == 1.0
+
+
 def test_a_new_change_restarts_the_rerun_instead_of_queueing_it(trial):
     st, _ = make_state(trial, auto_rerun=True)
     first = st._bg_thread

@@ -232,6 +232,23 @@ def test_validate_finds_zero_length_duplicates_and_crossings_but_not_junctions()
     assert "crossing: vectors 0 and 3 at (2.000, 0.000)" in [str(f) for f in found]
 
 
+def test_crossings_of_every_pair_equal_those_of_the_grid(monkeypatch):
+    # small maps test every pair directly (no scipy at start-up); large ones go through the
+    # clean-up's grid: both give the same pairs and points, on a random tangle with shared ends
+    from app import mapedit_validate as mv
+
+    rng = np.random.default_rng(7)
+    ends = rng.uniform(0.0, 10.0, (40, 2))
+    seg = np.hstack([ends[rng.integers(0, 40, 300)], ends[rng.integers(0, 40, 300)]])
+    seg = np.vstack([seg, rng.uniform(0.0, 10.0, (300, 4)), [[np.nan, 0, 1, 1]]])
+    direct = mv.crossings(seg, 1e-6)
+    monkeypatch.setattr(mv, "_ALL_PAIRS_MAX", 0)
+    grid = mv.crossings(seg, 1e-6)
+    assert direct[0].shape[0] > 1000  # a real tangle
+    assert np.array_equal(direct[0], grid[0])
+    np.testing.assert_allclose(direct[1], grid[1], atol=1e-12)
+
+
 # -- the editor: every edit, undo and redo -------------------------------------------------------
 def test_every_edit_is_undone_and_redone_exactly():
     vm = room_map()

@@ -1,4 +1,4 @@
-"""Small pose helpers: SE(2) composition, wrapping, and covariance ellipses."""
+"""Small geometry helpers: SE(2) composition, wrapping, covariance ellipses, segment crossings."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-__all__ = ["compose", "ellipse_xy", "relative", "wrap_angle", "yaw_to_quaternion"]
+__all__ = ["compose", "ellipse_xy", "line_crossings", "relative", "wrap_angle", "yaw_to_quaternion"]
 
 
 def wrap_angle(a):
@@ -75,3 +75,20 @@ def ellipse_xy(center_xy, cov_xy: np.ndarray, n_sigma: float = 3.0, n_points: in
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
     """(qx, qy, qz, qw) of a rotation about z."""
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def line_crossings(seg: np.ndarray, i: np.ndarray, j: np.ndarray):
+    """Where the lines of segments ``i`` and ``j`` cross: p + t r on i and q + w s on j.
+
+    Returns (p, r, t, w, ok, len_i, len_j); ``ok`` is False for parallel pairs.
+    """
+    p, r = seg[i, 0:2], seg[i, 2:4] - seg[i, 0:2]
+    q, s = seg[j, 0:2], seg[j, 2:4] - seg[j, 0:2]
+    len_i, len_j = np.hypot(r[:, 0], r[:, 1]), np.hypot(s[:, 0], s[:, 1])
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
+        w = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
+    ok = np.abs(denom) > 1e-12 * len_i * len_j
+    return p, r, t, w, ok, len_i, len_j

@@ -26,6 +26,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vecloc.errors import MapError, ParameterError
+from vecloc.geometry import line_crossings
 from vecloc.spatial import build_grid_index
 
 __all__ = [
@@ -496,23 +497,6 @@ def merge_collinear(
     """:func:`merge_collinear_groups` without the origin: (segments, layer_ids, inputs merged, outputs made)."""
     seg, ids, _, n_in, n_out = merge_collinear_groups(segments, layer_ids, dist_tol_m, angle_tol_rad)
     return seg, ids, n_in, n_out
-
-
-def line_crossings(seg: np.ndarray, i: np.ndarray, j: np.ndarray):
-    """Where the lines of segments ``i`` and ``j`` cross: p + t r on i and q + w s on j.
-
-    Returns (p, r, t, w, ok, len_i, len_j); ``ok`` is False for parallel pairs.
-    """
-    p, r = seg[i, 0:2], seg[i, 2:4] - seg[i, 0:2]
-    q, s = seg[j, 0:2], seg[j, 2:4] - seg[j, 0:2]
-    len_i, len_j = np.hypot(r[:, 0], r[:, 1]), np.hypot(s[:, 0], s[:, 1])
-    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
-    qp = q - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
-        w = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
-    ok = np.abs(denom) > 1e-12 * len_i * len_j
-    return p, r, t, w, ok, len_i, len_j
 
 
 def split_at_intersections(
