@@ -162,7 +162,7 @@ def _check_host(host: str) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from app.server import Dashboard, DashboardConfig
+    from app.config import DashboardConfig
 
     if not (args.speed > 0 and math.isfinite(args.speed)):
         raise ServeError(f"--speed must be a positive factor, got {args.speed}")
@@ -220,10 +220,22 @@ def _serve(args: argparse.Namespace) -> int:
         from app.measure import measure
 
         return measure(cfg)
-    try:
-        dash = Dashboard(cfg)
+    from app.server_open import open_server
+
+    try:  # first: the browser loads the page while the rest is imported and built
+        opened = open_server(cfg)
     except OSError as err:
         raise ServeError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
+    try:
+        from app.server import Dashboard
+
+        dash = Dashboard(cfg, opened)
+    except BaseException:
+        from app import security
+
+        opened.server.stop()
+        security.release(opened.policy)
+        raise
     dash.start(wait=False)  # the page is up now and says what it is loading
     if args.port and dash.server.get_port() != args.port:
         log.warning("port %d is in use; the dashboard took the next free one, %d", args.port, dash.server.get_port())

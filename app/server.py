@@ -34,6 +34,7 @@ import viser
 from app import browser, panels, security, sources
 from app.config import DashboardConfig
 from app.scene import SceneView
+from app.server_open import OpenServer, free_port, open_server
 from app.server_sources import FIRST_FRAME_WAIT_S, FOLLOW_SPAN_M, TRIAL_FIRST_SCANS, DashboardSources
 from app.state import AppState, Frame
 from app.status import global_line, global_markdown, status_markdown  # noqa: F401  (re-exported)
@@ -53,7 +54,8 @@ _REFRESH_S = 0.1  # panels refresh from the state at most this often [s]
 class Dashboard(DashboardSources):
     """The running dashboard; :meth:`start` opens the default source, :meth:`stop` ends everything."""
 
-    def __init__(self, config: DashboardConfig | None = None) -> None:
+    def __init__(self, config: DashboardConfig | None = None, opened: OpenServer | None = None) -> None:
+        """``opened``: the server of ``config`` already started (:func:`app.server_open.open_server`)."""
         self.config = cfg = config or DashboardConfig()
         self.workspace = security.Workspace.at(
             cfg.workspace or Path.cwd(),
@@ -61,25 +63,9 @@ class Dashboard(DashboardSources):
             extra_reads=[cfg.map_path, cfg.log_path, cfg.params_path],
             extra_writes=[cfg.params_path],
         )
-        loopback = security.is_loopback_host(cfg.host)
-        need_token = (not loopback) if cfg.require_token is None else cfg.require_token
-        self.token = (cfg.token or security.new_token()) if need_token else None
-        self.policy = security.AccessPolicy(self.token, loopback)
-        port = cfg.port or _free_port(cfg.host)
-        security.expect(self.policy, port)
-        from app.quiet import install_log_filters, silent
-
-        install_log_filters()  # a port probe is one debug line, not a traceback
-        try:
-            with silent():  # viser's banner: `vecloc serve` prints the address to open (with its token)
-                self.server = viser.ViserServer(host=cfg.host, port=port, label="vecloc", verbose=False)
-        except BaseException:
-            security.release(self.policy)
-            raise
-        security.bind(self.policy, self.server.get_port())
-        self.server.gui.configure_theme(control_width="large", show_share_button=False)
-        self.server.gui.main_panel.dock_right()
-        self.server.gui.set_panel_label("vecloc")
+        if opened is None:
+            opened = open_server(cfg)
+        self.server, self.token, self.policy = opened.server, opened.token, opened.policy
         # a re-run starts once a slider has rested, so it never competes with a drag for the interpreter
         placeholder = VectorMap.from_segments(np.array([[0.0, 0.0, 1.0, 0.0]]))
         self.state = AppState(placeholder, LocalizerParams(), rerun_delay_s=0.4)
@@ -101,7 +87,11 @@ class Dashboard(DashboardSources):
         self._live_error_seen: BaseException | None = None
         self.panels: dict[str, object] = {}
         panels.build_all(self)  # fills self.panels in order
+        self._connected: set[int] = set()
+        self._connect_lock = threading.Lock()
         self.server.on_client_connect(self._on_connect)
+        for client in list(self.server.get_clients().values()):  # came while the panels were built
+            self._on_connect(client)
 
     # -- the panels by name (tests and scripts reach their controls through these) -----------------
     def panel(self, name: str):
@@ -301,6 +291,10 @@ class Dashboard(DashboardSources):
             self.notify("Live source stopped", str(live.error), "error")
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._connect_lock:  # once per client, whether it came before or after the panels
+            if client.client_id in self._connected:
+                return
+            self._connected.add(client.client_id)
         browser.install(client, self)
         self.view.watch_camera(client)
 
@@ -382,14 +376,7 @@ class Dashboard(DashboardSources):
         return f"http://{host}:{self.server.get_port()}/" + (f"?token={self.token}" if self.token else "")
 
 
-def _free_port(host: str) -> int:
-    """A port free on ``host`` now (port 0 asked: the access policy is registered for it before viser binds)."""
-    import socket
-
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.bind((host if host not in ("", "localhost") else "127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_free_port = free_port
 
 
 def safe_name(text: str) -> str:

@@ -322,3 +322,43 @@ def test_cold_start_says_what_it_is_doing(browser, monkeypatch, tmp_path):
         page.close()
     finally:
         d.stop()
+
+
+def test_a_browser_that_comes_before_the_dashboard_is_built(tmp_path, browser):
+    """`vecloc serve` opens its server first (the page loads while the kernels load): a browser
+    connected before the panels exist gets them, the first frame over the robot and the page's
+    keys, exactly once; the server's port is guarded by its access policy from the start."""
+    import urllib.request
+
+    from app.server_open import open_server
+
+    cfg = DashboardConfig(port=0, trial="clean", max_scans=50, paused=True, workspace=str(tmp_path))
+    opened = open_server(cfg)
+    url = f"http://127.0.0.1:{opened.server.get_port()}/"
+    foreign = urllib.request.Request(url, headers={"Origin": "http://evil.example"})
+    with pytest.raises(urllib.error.HTTPError) as refused:
+        urllib.request.urlopen(foreign, timeout=5)
+    assert refused.value.code == 403
+    page, errors = open_dashboard(browser, url)
+    _wait("the early browser", lambda: len(opened.server.get_clients()) == 1, 20, page)
+    d = Dashboard(cfg, opened)
+    try:
+        d.start(wait=False)
+        client = _client(d)
+        assert d._connected == {client.client_id}
+        index, n, _ = _status(page)
+        assert n == 50 and "Transport" in page.inner_text("body")
+        pose = _wait("the first frame", lambda: d.state.frame).result.pose
+        _wait("the camera over the robot", lambda: np.hypot(*(client.camera.look_at[:2] - pose[:2])) < 0.05, 15, page)
+        _wait(
+            "the dashboard's script", lambda: page.evaluate("!!(window.__vecloc && window.__vecloc.applied)"), 15, page
+        )
+        page.evaluate("document.activeElement && document.activeElement.blur()")
+        page.keyboard.press("ArrowRight")
+        _wait("a step by key", lambda: d.state.index == index, 10, page)
+        d._on_connect(client)  # a second call (the connect callback racing the loop) changes nothing
+        assert d._connected == {client.client_id}
+        assert errors == []
+        page.close()
+    finally:
+        d.stop()

@@ -41,3 +41,31 @@ def test_help_and_unknown_commands_list_every_command():
     assert {ep.value for ep in entry_points(group="vecloc.commands")} <= set(got["mods"])
     done = subprocess.run([sys.executable, "-m", "vecloc.cli", "localise"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and "invalid choice: 'localise'" in done.stderr and len(done.stderr.splitlines()) == 1
+
+
+def test_the_package_loads_its_public_names_when_used():
+    # `import vecloc.errors` (the first import of every command and of the dashboard) does not load
+    # numba and the kernel modules; each public name still comes from its module, once
+    code = """
+import json, sys
+import vecloc.errors, vecloc
+light = "numba" not in sys.modules
+names = {n: getattr(vecloc, n).__module__ for n in vecloc.__all__ if hasattr(getattr(vecloc, n), "__module__")}
+from vecloc import VectorMap, global_localize
+import vecloc.vmap, vecloc.globalloc
+same = VectorMap is vecloc.vmap.VectorMap and global_localize is vecloc.globalloc.global_localize
+try:
+    vecloc.no_such_name
+    missing = ""
+except AttributeError as err:
+    missing = str(err)
+print(json.dumps({"light": light, "names": names, "same": same, "missing": missing, "dir": sorted(set(vecloc.__all__) - set(dir(vecloc)))}))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["light"] and got["same"] and got["dir"] == []
+    assert "no_such_name" in got["missing"]
+    import vecloc
+
+    assert len(got["names"]) == len(vecloc.__all__)  # every public name resolves
+    assert got["names"]["VeclocError"] == "vecloc.errors" and got["names"]["load_map"] == "vecloc.vmap"
