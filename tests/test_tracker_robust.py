@@ -274,3 +274,39 @@ def test_scan_to_scan_motion_along_a_corridor_from_a_door_recess():
         assert abs(shift + 0.10) < 0.01  # the shift that undoes the prediction's error
         assert 0.002 < math.sqrt(var) < 0.1
     assert shift_of(*_walls(with_jamb=False), 0.07, 0.17) is None
+
+
+def test_the_last_scans_surfaces_do_not_depend_on_where_it_was_placed():
+    # the gap rule measures ranges from the sensor: the same scan placed 100 m from the map's
+    # origin has the same surfaces, moved (a range from the origin there joined every gap)
+    from vecloc.localizer import _scan_surfaces, _to_map
+
+    sp = LocalizerParams().segmentation
+    a = np.linspace(-1.2, 1.2, 200)
+    r = np.where(np.abs(a) < 0.3, 4.0, 2.5)  # a far stretch behind a near one: two jumps
+    pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    here = _scan_surfaces(pts, sp)
+    pose = (100.0, 50.0, 0.3)
+    there = _scan_surfaces(pts, sp, pose)
+    assert here.shape == there.shape and here.shape[0] >= 3  # the jumps stay unjoined
+    moved = np.hstack([_to_map(here[:, :2], pose), _to_map(here[:, 2:], pose)])
+    np.testing.assert_allclose(there, moved, atol=1e-9)
+
+
+def test_the_velocity_median_is_numpys_over_the_window():
+    from vecloc.localizer import _Twists
+
+    rng = np.random.default_rng(3)
+    tw = _Twists(8)
+    assert tw.median_within(0.0, 1.0) is None
+    kept = []
+    for k in range(20):  # more than it holds: the oldest go
+        v = rng.normal(size=3)
+        tw.append(0.1 * k, v)
+        kept = [*kept, (0.1 * k, v)][-8:]
+        for window in (0.05, 0.25, 0.45, 5.0):
+            recent = [v for t, v in kept if 0.1 * k - t <= window]
+            got = tw.median_within(0.1 * k, window)
+            assert np.array_equal(got, np.median(np.asarray(recent), axis=0))
+    tw.clear()
+    assert len(tw) == 0 and tw.median_within(2.0, 5.0) is None

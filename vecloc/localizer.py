@@ -92,6 +92,13 @@ def predict(pose, cov, delta, params: MotionParams) -> tuple[np.ndarray, np.ndar
     The noise grows with the distance and the turn of the increment (std-devs per metre and per
     radian, see :class:`MotionParams`), along the motion, sideways and in heading.
     """
+    new, f, q = _motion_parts(pose, delta, params)
+    new_cov = f @ np.asarray(cov, np.float64) @ f.T + q
+    return new, 0.5 * (new_cov + new_cov.T)
+
+
+def _motion_parts(pose, delta, params: MotionParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`predict`'s moved pose, its Jacobian with respect to the pose, and the motion's noise."""
     x, y, th = (float(v) for v in pose)
     dx, dy, dth = (float(v) for v in delta)
     c, s = math.cos(th), math.sin(th)
@@ -104,8 +111,7 @@ def predict(pose, cov, delta, params: MotionParams) -> tuple[np.ndarray, np.ndar
     f = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     q = rot @ np.diag([var_along, var_side, var_rot]) @ rot.T
-    new_cov = f @ np.asarray(cov, np.float64) @ f.T + q
-    return new, 0.5 * (new_cov + new_cov.T)
+    return new, f, q
 
 
 def _weights(vectors: ScanVectors, min_sigma_m: float) -> np.ndarray:
@@ -493,15 +499,28 @@ def _polyline_segments(points, linked, tol):
     return out[:m]
 
 
-def _scan_surfaces(points: np.ndarray, sp) -> np.ndarray:
-    """Segments (M, 4) x0, y0, x1, y1 along the scan's surfaces: neighbouring points on one
-    surface (the segmentation's gap rule) joined, straight runs merged (within the range noise)."""
+@nb.njit(cache=True)
+def _linked(points, max_gap, gap_ratio):
+    """Which neighbouring robot-frame points lie on one surface: the segmentation's gap rule (a gap
+    of at most ``max_gap`` or ``gap_ratio`` times the nearer point's range from the sensor)."""
+    n = points.shape[0]
+    out = np.empty(max(n - 1, 0), np.bool_)
+    for i in range(n - 1):
+        gap = math.hypot(points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1])
+        near = min(math.hypot(points[i, 0], points[i, 1]), math.hypot(points[i + 1, 0], points[i + 1, 1]))
+        out[i] = gap <= max(max_gap, gap_ratio * near)
+    return out
+
+
+def _scan_surfaces(points: np.ndarray, sp, pose=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Segments (M, 4) x0, y0, x1, y1 along the scan's surfaces, placed at ``pose``: neighbouring
+    points (robot frame, ordered) on one surface by the segmentation's gap rule joined, straight runs
+    merged (within the range noise)."""
     if points.shape[0] < 2:
         return np.zeros((0, 4))
-    gap = np.hypot(*np.diff(points, axis=0).T)
-    rng = np.hypot(points[:, 0], points[:, 1])
-    linked = gap <= np.maximum(sp.max_gap_m, sp.max_gap_ratio * np.minimum(rng[:-1], rng[1:]))
-    return _polyline_segments(np.ascontiguousarray(points, dtype=np.float64), linked, 2.0 * sp.range_sigma_m)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    linked = _linked(pts, float(sp.max_gap_m), float(sp.max_gap_ratio))
+    return _polyline_segments(np.ascontiguousarray(_to_map(pts, pose)), linked, 2.0 * sp.range_sigma_m)
 
 
 def _densely_sampled(points: np.ndarray, sp) -> np.ndarray:
@@ -821,6 +840,38 @@ class _Pending:
     count: int  # consecutive scans that agreed so far
 
 
+class _Twists:
+    """The last ``n`` body-frame velocities (vx [m/s], vy [m/s], omega [rad/s]) with their times."""
+
+    def __init__(self, n: int) -> None:
+        self._t = np.empty(n)
+        self._v = np.empty((n, 3))
+        self._n = 0  # filled
+        self._next = 0  # the place the next one goes
+
+    def __len__(self) -> int:
+        return self._n
+
+    def clear(self) -> None:
+        self._n = self._next = 0
+
+    def append(self, t: float, v) -> None:
+        self._t[self._next] = t
+        self._v[self._next] = v
+        self._next = (self._next + 1) % self._t.shape[0]
+        self._n = min(self._n + 1, self._t.shape[0])
+
+    def median_within(self, t_last: float, window_s: float) -> np.ndarray | None:
+        """The median (per component) of the velocities no more than ``window_s`` before ``t_last``;
+        None if there are none."""
+        recent = self._v[: self._n][t_last - self._t[: self._n] <= window_s]
+        k = recent.shape[0]
+        if k == 0:
+            return None
+        srt = np.sort(recent, axis=0)
+        return srt[k // 2] if k % 2 else 0.5 * (srt[k // 2 - 1] + srt[k // 2])
+
+
 class Localizer:
     """The thin stateful tracker around :func:`process_scan`.
 
@@ -862,7 +913,7 @@ class Localizer:
         self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
         self._last_scan: _LastScan | None = None  # the last scan's surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
-        self._twists: deque[tuple[float, np.ndarray]] = deque(maxlen=128)  # (t, body velocity) without odometry
+        self._twists = _Twists(128)  # (t, body velocity) without odometry
         self._relocalizer = relocalizer
         self.searching = False  # no pose yet: global localization is gathering evidence
         self._reloc_running = False
@@ -927,14 +978,15 @@ class Localizer:
             return self.pose.copy(), self.cov.copy(), np.zeros((3, 3))
         dt = min(max(t - self._last_t, 0.0), mp.no_odom_horizon_s)
         delta = (0.0, 0.0, 0.0)
-        recent = [tw for tk, tw in self._twists if self._last_t - tk <= mp.no_odom_velocity_window_s]
-        if recent:
-            # the median body-frame velocity of the last scans: one map correction (a jump of the
-            # pose, not a motion of the robot) does not set the speed
-            tw = np.median(np.asarray(recent), axis=0)
+        # the median body-frame velocity of the last scans: one map correction (a jump of the
+        # pose, not a motion of the robot) does not set the speed
+        tw = self._twists.median_within(self._last_t, mp.no_odom_velocity_window_s)
+        if tw is not None:
             delta = se2_exp((tw[0] * dt, tw[1] * dt, tw[2] * dt))
-        pose, cov = predict(self.pose, self.cov, delta, mp)
-        _, q = predict(self.pose, np.zeros((3, 3)), delta, mp)
+        pose, f, q = _motion_parts(self.pose, delta, mp)
+        cov = f @ self.cov @ f.T + q  # as predict() has it, less the motion's own noise
+        cov = 0.5 * (cov + cov.T)
+        q = 0.5 * (q + q.T)
         # the velocity itself is uncertain: the noise grows with time, moving or not
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -1027,7 +1079,7 @@ class Localizer:
             return
         bearing = np.arctan2(points[:, 1], points[:, 0])
         self._last_scan = _LastScan(
-            _scan_surfaces(_to_map(points, pose), self.params.segmentation),
+            _scan_surfaces(points, self.params.segmentation, pose),
             np.asarray(pose, np.float64).copy(),
             (float(bearing.min()), float(bearing.max())),
             float(np.hypot(points[:, 0], points[:, 1]).max()),
@@ -1091,7 +1143,7 @@ class Localizer:
         if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
             if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
                 inc = se2_log(relative(prev_pose, res.pose))
-                self._twists.append((float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t)))
+                self._twists.append(float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t))
         if self._odom_now is not None:
             self._last_odom = self._odom_now
         return res
