@@ -910,7 +910,9 @@ class Localizer:
         self._last_full_t: float | None = None  # the last correction fixed in every direction
         self._jumped = False  # the pose was reset during the scan in progress
         self._typical_explained = math.nan  # running mean of the explained share over accepted scans
-        self._prev_vectors: ScanVectors | None = None  # the last scan's vectors, map frame
+        # the last scan's vectors (robot frame) and its pose: placed in the map frame only when a
+        # scan without odometry needs them
+        self._prev_vectors: tuple[ScanVectors, np.ndarray] | None = None
         self._last_scan: _LastScan | None = None  # the last scan's surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists = _Twists(128)  # (t, body velocity) without odometry
@@ -1004,9 +1006,9 @@ class Localizer:
         Where the two scans only see parallel walls (a plain corridor) the motion along them stays
         the constant-velocity guess, with its growing noise. Returns the pose and the motion's noise.
         """
-        prev = self._prev_vectors
-        if prev is None or len(prev) < self.params.estimation.min_matches:
+        if self._prev_vectors is None or len(self._prev_vectors[0]) < self.params.estimation.min_matches:
             return pose_cv, q_cv
+        prev = self._prev_vectors[0].transformed(self._prev_vectors[1])
         sp, mp, ep = self.params.segmentation, self.params.matching, self.params.estimation
         points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
         vectors = extract_vectors(points, sp)
@@ -1136,7 +1138,7 @@ class Localizer:
             self._stop_relocalizing()
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
-        self._prev_vectors = res.vectors.transformed(res.pose) if len(res.vectors) else None
+        self._prev_vectors = (res.vectors, np.array(res.pose, np.float64)) if len(res.vectors) else None
         if scan.odom_pose is None:
             self._remember_points(res.points_xy, res.pose)
         jumped, self._jumped = self._jumped, False
@@ -1300,7 +1302,7 @@ class Localizer:
             self.searching = False
             cov = self._adopt(best, float(scan.t), odom)
             self._last_t = float(scan.t)
-            self._prev_vectors = vectors.transformed(best.pose) if len(vectors) else None
+            self._prev_vectors = (vectors, np.array(best.pose, np.float64)) if len(vectors) else None
             if scan.odom_pose is None:
                 self._remember_points(points, np.asarray(best.pose, np.float64))
             status, pose, reason = (
