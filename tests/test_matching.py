@@ -150,3 +150,27 @@ def test_explained_share_through_the_grid_equals_the_candidate_scan(seed, m, d):
         fast = explained_fraction_in(pts, pose, vm, box, d)
         assert fast == slow
         assert 0.0 <= fast <= 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.05, 6.0))
+def test_points_through_the_grid_pair_as_every_candidate_does(seed, gate_m):
+    # the point fallback tests only the grid cells within its gate; it gives the same pairs and
+    # distances as testing every candidate, ties (a point nearest a shared corner) included
+    from vecloc.matching import match_points, match_points_all
+    from vecloc.vmap import VectorMap
+
+    rng = np.random.default_rng(seed)
+    corners = rng.uniform(-10.0, 10.0, (30, 2)).round(1)  # shared end points: exact ties
+    a, b = rng.integers(0, 30, (2, 120))
+    keep = a != b
+    vm = VectorMap(corners[a[keep]], corners[b[keep]])
+    pts = np.vstack([rng.uniform(-12.0, 12.0, (150, 2)), corners[:10] + 0.0])
+    pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-np.pi, np.pi))
+    cand = np.sort(rng.choice(len(vm), size=rng.integers(1, len(vm) + 1), replace=False)).astype(np.int64)
+    got = match_points(pts, pose, vm, cand, gate_m)
+    ref = match_points_all(pts, pose, vm, cand, gate_m)
+    assert np.array_equal(got.scan_index, ref.scan_index)
+    assert np.array_equal(got.map_index, ref.map_index)
+    assert np.array_equal(got.distance2_m2, ref.distance2_m2)
+    assert got.n_candidates == ref.n_candidates == len(cand)

@@ -411,12 +411,70 @@ def _point_pairs(pose, pts, cand, m_start, m_end, m_dir, max_d2, out_map, out_d2
         out_d2[i] = best
 
 
+@nb.njit(cache=True)
+def _point_pairs_grid(
+    pose, pts, rank, lo, cell, nx, ny, cell_start, cell_items, m_start, m_end, m_dir, max_d2, out_map, out_d2
+):
+    """:func:`_point_pairs` through the map's grid: each point tests only the candidates (``rank[j]``:
+    the place of vector j among the candidates, -1 if it is not one) in the grid cells within the
+    gate; equal distances go to the earlier candidate, as the full loop has it."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    d_max = math.sqrt(max_d2)
+    for i in range(pts.shape[0]):
+        gx = pose[0] + c * pts[i, 0] - s * pts[i, 1]
+        gy = pose[1] + s * pts[i, 0] + c * pts[i, 1]
+        best = max_d2
+        arg = -1
+        i0 = _cell_range(gx - d_max, lo[0], cell, nx)
+        i1 = _cell_range(gx + d_max, lo[0], cell, nx)
+        j0 = _cell_range(gy - d_max, lo[1], cell, ny)
+        j1 = _cell_range(gy + d_max, lo[1], cell, ny)
+        for jc in range(j0, j1 + 1):
+            for p in range(cell_start[jc * nx + i0], cell_start[jc * nx + i1 + 1]):
+                j = cell_items[p]
+                if rank[j] < 0:
+                    continue
+                # the map vector must face the sensor (free space on its left)
+                if m_dir[j, 0] * (pose[1] - m_start[j, 1]) - m_dir[j, 1] * (pose[0] - m_start[j, 0]) <= 0.0:
+                    continue
+                d2 = _point_seg_d2(gx, gy, m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
+                if d2 < best or (d2 == best and arg >= 0 and rank[j] < rank[arg]):
+                    best = d2
+                    arg = j
+        out_map[i] = arg
+        out_d2[i] = best
+
+
 def match_points(points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.ndarray, max_distance_m: float) -> Matches:
     """Each robot-frame scan point placed at ``pose_xyt`` paired with the nearest candidate map
     vector that faces the sensor, if within ``max_distance_m`` (``scan_index`` indexes the points).
 
     The fallback of step 2 where a scan holds too few vectors (a hall of pillars and far walls).
+    Each point tests the candidates in the map's grid cells within the gate only (the same pairs
+    as testing every candidate: :func:`match_points_all`).
     """
+    pts = np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2)
+    out_map = np.empty(pts.shape[0], np.int64)
+    out_d2 = np.empty(pts.shape[0])
+    if pts.shape[0]:
+        cand = np.asarray(cand, np.int64)
+        rank = np.full(len(vm), -1, np.int64)
+        rank[cand] = np.arange(cand.shape[0])  # ids are unique (GridIndex.query_box)
+        g = vm.index
+        _point_pairs_grid(
+            np.asarray(pose_xyt, np.float64), pts, rank, g.origin_xy, g.cell_m, g.n_cells_xy[0], g.n_cells_xy[1],
+            g.cell_start, g.cell_items, vm.start_xy, vm.end_xy, vm.unit_directions, float(max_distance_m) ** 2,
+            out_map, out_d2,
+        )  # fmt: skip
+    ok = out_map >= 0
+    return Matches(np.flatnonzero(ok), out_map[ok], out_d2[ok], int(cand.shape[0]))
+
+
+def match_points_all(
+    points_xy: np.ndarray, pose_xyt, vm: VectorMap, cand: np.ndarray, max_distance_m: float
+) -> Matches:
+    """:func:`match_points` testing every candidate for every point (the reference it is checked against)."""
     pts = np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2)
     out_map = np.empty(pts.shape[0], np.int64)
     out_d2 = np.empty(pts.shape[0])
