@@ -239,7 +239,10 @@ def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
         for p in range(cand.shape[0]):
             j = cand[p]
             d = m_ang[p] - a
-            d = math.atan2(math.sin(d), math.cos(d))
+            while d > math.pi:  # wrapped without trigonometry (|d| < 3 pi)
+                d -= 2.0 * math.pi
+            while d < -math.pi:
+                d += 2.0 * math.pi
             if abs(d) > spread + 2.0 * kernel:
                 continue
             wgt = s_len[i] * min(m_len[j], s_len[i])
