@@ -73,11 +73,15 @@ def test_bench_writes_results_report_and_figures(data_dir, tmp_path, capsys):
     assert sum(tr["status_all_scans"].values()) == data_dir.n
     assert set(tr["time_per_scan"]) == {"median_ms", "p99_ms", "max_ms"}
     assert tr["time_per_scan"]["median_ms"] <= tr["time_per_scan"]["p99_ms"] <= tr["time_per_scan"]["max_ms"]
+    for run in ("tracker", "tracker_no_odometry"):  # the whole step holds steps 1-3 and more
+        steps, scans = room["runs"][run]["time_per_step"], room["runs"][run]["time_per_scan"]
+        assert steps["median_ms"] <= steps["p99_ms"] <= steps["max_ms"]
+        assert steps["median_ms"] >= scans["median_ms"] and steps["max_ms"] >= scans["max_ms"], run
     assert tr["absolute"]["lost"] == 0 and tr["absolute"]["position_error_m"]["max"] < 0.05
     # the floor: 10 % over-reading odometry is off by 10 % of each 5-scan relation, in any frame
     odo = room["runs"]["raw_odometry"]
     assert odo["relations"]["trans_error_m"]["mean"] == pytest.approx(0.1 * 5 * data_dir.step, rel=1e-3)
-    assert odo["absolute"]["align"] == "first" and "time_per_scan" not in odo
+    assert odo["absolute"]["align"] == "first" and "time_per_scan" not in odo and "time_per_step" not in odo
     assert odo["absolute"]["position_error_m"]["max"] == pytest.approx(0.1 * 114 * data_dir.step, rel=1e-2)
     report = (out / "report.md").read_text()
     for heading in ("## Relation error", "## Keyframe error", "## Status counts and per-scan time", "## Where it"):

@@ -113,8 +113,13 @@ def find_reference_sets(data_dir: str | os.PathLike[str], names: list[str] | Non
     return sets
 
 
-def run_tracker(vector_map, scans, init_pose, *, label: str = "") -> tuple[Trajectory, np.ndarray]:
-    """The localizer with default parameters through ``scans``; the trajectory and per-scan times [s]."""
+def run_tracker(
+    vector_map, scans, init_pose, *, label: str = "", step_times: np.ndarray | None = None
+) -> tuple[Trajectory, np.ndarray]:
+    """The localizer with default parameters through ``scans``; the trajectory and per-scan times [s]
+    of steps 1-3 (``process_scan``). ``step_times`` (len(scans),), if given, receives the wall time
+    of each whole step [s]: with the prediction (without odometry, the scan-to-scan match), the
+    checks and any relocalization."""
     from vecloc.localizer import Localizer
     from vecloc.progress import progress
 
@@ -130,7 +135,10 @@ def run_tracker(vector_map, scans, init_pose, *, label: str = "") -> tuple[Traje
     status = []
     times = np.empty(n)
     for k, scan in enumerate(progress(scans, label=label)):
+        c0 = time.perf_counter()
         r = loc.step(scan)
+        if step_times is not None:
+            step_times[k] = time.perf_counter() - c0
         t[k] = r.t
         poses[k] = r.pose
         cov[k] = r.cov
@@ -245,7 +253,8 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
             ev = _score(traj, rel, truth, "first")
         else:
             use = scans if run == "tracker" else [dataclasses.replace(s, odom_pose=None) for s in scans]
-            traj, times = run_tracker(vm, use, ref.init, label=f"{ref.name} {run}")
+            steps = np.full(len(use), np.nan)
+            traj, times = run_tracker(vm, use, ref.init, label=f"{ref.name} {run}", step_times=steps)
             traj, n_bad = finite_rows(traj)
             if not len(traj):
                 raise EstimationError(f"{ref.name} {run}: every pose is non-finite")
@@ -259,6 +268,7 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
             s["status_all_scans"] = dict(sorted(Counter(traj.status.tolist()).items()))
         if times is not None:
             s["time_per_scan"] = _time_stats(times)
+            s["time_per_step"] = _time_stats(steps)
         assert ev.absolute is not None
         s["struggles"] = struggles(ev.absolute, traj) if run != "raw_odometry" else []
         s["wall_time_s"] = time.perf_counter() - t_start
@@ -278,6 +288,8 @@ def _one_line(s: dict) -> str:
         text += f", inside 3 sigma {_pct(a['inside_3sigma']['all'])}"
     if "time_per_scan" in s:
         text += f"; median {_f(s['time_per_scan']['median_ms'], 3)} ms per scan"
+    if "time_per_step" in s:
+        text += f" ({_f(s['time_per_step']['median_ms'], 3)} ms the whole step)"
     return text
 
 
@@ -395,8 +407,10 @@ def _report(res: dict) -> str:
         "",
         "## Status counts and per-scan time",
         "",
-        "| set | run | scans | " + " | ".join(_STATUS_ORDER) + " | other | median [ms] | p99 [ms] | max [ms] |",
-        "|---|---|---|" + "---|" * (len(_STATUS_ORDER) + 4),
+        "| set | run | scans | "
+        + " | ".join(_STATUS_ORDER)
+        + " | other | median [ms] | p99 [ms] | max [ms] | whole step: median [ms] | p99 [ms] |",
+        "|---|---|---|" + "---|" * (len(_STATUS_ORDER) + 6),
     ]
     for name, info in res["sets"].items():
         for run, s in info["runs"].items():
@@ -405,11 +419,19 @@ def _report(res: dict) -> str:
             st = s["status_all_scans"]
             other = sum(v for k, v in st.items() if k not in _STATUS_ORDER)
             tm = s.get("time_per_scan", {})
+            ts = s.get("time_per_step", {})
             lines.append(
                 f"| {name} | {run} | {info['scans']} | "
                 + " | ".join(str(st.get(k, 0)) for k in _STATUS_ORDER)
-                + f" | {other} | {_f(tm.get('median_ms'), 3)} | {_f(tm.get('p99_ms'), 3)} | {_f(tm.get('max_ms'), 3)} |"
+                + f" | {other} | {_f(tm.get('median_ms'), 3)} | {_f(tm.get('p99_ms'), 3)} | {_f(tm.get('max_ms'), 3)}"
+                + f" | {_f(ts.get('median_ms'), 3)} | {_f(ts.get('p99_ms'), 3)} |"
             )
+    lines += [
+        "",
+        "Per-scan time: steps 1-3 (`process_scan`: extraction, matching, estimation, the checks); the whole "
+        "step: `Localizer.step` (with the prediction, which without odometry is the scan-to-scan match, and "
+        "any relocalization while lost).",
+    ]
     dropped = [
         f"{name} {run}: {s['nonfinite_poses_dropped']}"
         for name, info in res["sets"].items()
