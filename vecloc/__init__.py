@@ -39,37 +39,4 @@ def __dir__() -> list[str]:
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "DeviceError",
-    "EstimationError",
-    "EstimationParams",
-    "GlobalParams",
-    "GlobalResult",
-    "GlobalStatus",
-    "GlobalTracker",
-    "LocalizerParams",
-    "LogError",
-    "LogStats",
-    "MapError",
-    "MapProblem",
-    "MatchingParams",
-    "MotionParams",
-    "OdomRecord",
-    "OutputError",
-    "ParameterError",
-    "Scan",
-    "ScanError",
-    "SegmentationParams",
-    "VeclocError",
-    "VectorMap",
-    "field_specs",
-    "global_localize",
-    "load_map",
-    "load_params",
-    "open_log",
-    "read_scans",
-    "save_map",
-    "save_params",
-    "scan_points_xy",
-    "scans_with_odometry",
-]
+__all__ = sorted(_MODULE_OF)

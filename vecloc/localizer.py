@@ -93,8 +93,13 @@ def predict(pose, cov, delta, params: MotionParams) -> tuple[np.ndarray, np.ndar
     radian, see :class:`MotionParams`), along the motion, sideways and in heading.
     """
     new, f, q = _motion_parts(pose, delta, params)
+    return new, _propagated(cov, f, q)
+
+
+def _propagated(cov, f, q) -> np.ndarray:
+    """``f cov f^T + q``, symmetrized: a covariance carried through a motion's Jacobian ``f``."""
     new_cov = f @ np.asarray(cov, np.float64) @ f.T + q
-    return new, 0.5 * (new_cov + new_cov.T)
+    return 0.5 * (new_cov + new_cov.T)
 
 
 def _motion_parts(pose, delta, params: MotionParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -989,8 +994,7 @@ class Localizer:
         if tw is not None:
             delta = se2_exp((tw[0] * dt, tw[1] * dt, tw[2] * dt))
         pose, f, q = _motion_parts(self.pose, delta, mp)
-        cov = f @ self.cov @ f.T + q  # as predict() has it, less the motion's own noise
-        cov = 0.5 * (cov + cov.T)
+        cov = _propagated(self.cov, f, q)  # predict()'s, less the motion's own noise below
         q = 0.5 * (q + q.T)
         # the velocity itself is uncertain: the noise grows with time, moving or not
         c, s = math.cos(pose[2]), math.sin(pose[2])
