@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from vecloc.cli import main
+from vecloc.geometry import compose, relative
 from vecloc.localizer import Localizer, Status
 from vecloc.params import LocalizerParams
 from vecloc.sim.kidnap import kidnap, without_odometry
@@ -310,3 +311,44 @@ def test_the_velocity_median_is_numpys_over_the_window():
             assert np.array_equal(got, np.median(np.asarray(recent), axis=0))
     tw.clear()
     assert len(tw) == 0 and tw.median_within(2.0, 5.0) is None
+
+
+def _blind_stretch(run, a: int, b: int, clear_m: float):
+    """The run's map without the vectors within ``clear_m`` of the path between scans a and b (a
+    stretch the map lacks), and its odometry over that stretch scaled by 1.1 and turning 3 deg per
+    metre (wheels that slip): only the scans can tell."""
+    path = run.truth_xyt[a:b, :2]
+    seg = run.map.segments
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    d = np.min(np.hypot(mid[:, None, 0] - path[None, ::10, 0], mid[:, None, 1] - path[None, ::10, 1]), axis=1)
+    blind = run.map.subset(d > clear_m)
+    scans = list(run.scans)
+    odom = np.array([s.odom_pose for s in scans], np.float64)
+    drift = odom.copy()
+    for k in range(a + 1, len(scans)):
+        inc = relative(odom[k - 1], odom[k])
+        dist = math.hypot(inc[0], inc[1])
+        if k <= b:
+            inc = (1.1 * inc[0], 1.1 * inc[1], inc[2] + math.radians(3.0) * dist)
+        drift[k] = compose(drift[k - 1], inc)
+    scans = [dataclasses.replace(s, odom_pose=tuple(float(v) for v in drift[k])) for k, s in enumerate(scans)]
+    return blind, scans
+
+
+def test_where_the_map_says_nothing_the_scans_refine_the_odometry(clean_run):
+    """Laser odometry (``motion.scan_match_when_unmatched``): through a stretch the map lacks, the
+    odometry's drift is corrected scan to scan; without it the drift adds up."""
+    a, b = 500, 900
+    blind, scans = _blind_stretch(clean_run, a, b, 9.0)
+    errs = {}
+    for on in (True, False):
+        p = LocalizerParams().replace("motion", scan_match_when_unmatched=on).replace("tracking", relocalize=False)
+        loc = Localizer(blind, p, init_pose=clean_run.truth_xyt[0])
+        res = [loc.step(s) for s in scans[: b + 1]]
+        err = _errors(clean_run, res)
+        unmatched = sum(r.status not in (Status.OK, Status.SINGULAR) for r in res[a:b])
+        errs[on] = err[b]
+        assert unmatched > 0.8 * (b - a)  # the map really says nothing there
+    drifted = np.hypot(*(np.asarray(scans[b].odom_pose[:2]) - np.asarray(scans[a].odom_pose[:2])))
+    assert errs[False] > 0.05 * drifted  # the odometry alone drifts by several centimetres
+    assert errs[True] < 0.25 * errs[False]

@@ -848,6 +848,18 @@ class _Pending:
     count: int  # consecutive scans that agreed so far
 
 
+@dataclass(frozen=True, eq=False)
+class _Reference:
+    """Laser odometry's reference scan: its vectors (robot frame) with the pose they are placed
+    at, its surfaces, its pose and covariance, and its odometry pose."""
+
+    vectors: tuple
+    surfaces: _LastScan | None
+    pose: np.ndarray
+    cov: np.ndarray
+    odom: tuple[float, float, float]
+
+
 class _Twists:
     """The last ``n`` body-frame velocities (vx [m/s], vy [m/s], omega [rad/s]) with their times."""
 
@@ -924,6 +936,9 @@ class Localizer:
         self._last_scan: _LastScan | None = None  # the last scan's surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists = _Twists(128)  # (t, body velocity) without odometry
+        self._unmatched_since: float | None = None  # since when the map has corrected no scan
+        self._unmatched_t = 0.0  # the time of the last scan
+        self._lo_ref: _Reference | None = None  # laser odometry's reference scan
         self._relocalizer = relocalizer
         self.searching = False  # no pose yet: global localization is gathering evidence
         self._reloc_running = False
@@ -955,6 +970,8 @@ class Localizer:
         self._typical_explained = math.nan
         self._prev_vectors = None
         self._last_scan = None
+        self._lo_ref = None
+        self._unmatched_since = None
         self._twists.clear()
         self._jumped = True  # the pose was set, not moved: no velocity from it
 
@@ -1006,16 +1023,18 @@ class Localizer:
         )
         return pose, cov - q, q + q_v
 
-    def _motion_from_scans(self, scan: Scan, pose_cv, q_cv) -> tuple[np.ndarray, np.ndarray]:
+    def _motion_from_scans(self, scan: Scan, pose_cv, q_cv, ref=None) -> tuple[np.ndarray, np.ndarray]:
         """Scan-to-scan matching: the motion since the last scan, from this scan's vectors matched
         to the last scan's (placed at the last estimate), fused with the constant-velocity guess.
 
         Where the two scans only see parallel walls (a plain corridor) the motion along them stays
         the constant-velocity guess, with its growing noise. Returns the pose and the motion's noise.
+        ``ref`` = (vectors and pose, surfaces) of another reference scan than the last one.
         """
-        if self._prev_vectors is None or len(self._prev_vectors[0]) < self.params.estimation.min_matches:
+        prev_vectors, last_scan = (self._prev_vectors, self._last_scan) if ref is None else ref
+        if prev_vectors is None or len(prev_vectors[0]) < self.params.estimation.min_matches:
             return pose_cv, q_cv
-        prev = self._prev_vectors[0].transformed(self._prev_vectors[1])
+        prev = prev_vectors[0].transformed(prev_vectors[1])
         sp, mp, ep = self.params.segmentation, self.params.matching, self.params.estimation
         points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
         vectors = extract_vectors(points, sp)
@@ -1038,21 +1057,21 @@ class Localizer:
             if best is None or score > best[0]:
                 best = (score, est_h)
         if best is None:
-            return self._along_between_scans(points, pose_cv, q_cv, open_=True)
+            return self._along_between_scans(points, pose_cv, q_cv, last_scan, open_=True)
         est = best[1]
         mo = self.params.motion
         floor = np.diag([mo.scan_match_sigma_xy_m**2] * 2 + [mo.scan_match_sigma_theta_rad**2])
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
             pose, q = pose_cv, q_cv
-        return self._along_between_scans(points, pose, q, open_=est.observable.shape[0] < 3)
+        return self._along_between_scans(points, pose, q, last_scan, open_=est.observable.shape[0] < 3)
 
-    def _along_between_scans(self, points, pose, q, *, open_: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _along_between_scans(self, points, pose, q, last_scan, *, open_: bool) -> tuple[np.ndarray, np.ndarray]:
         """Where the vectors leave the motion open in one direction (parallel walls only: a plain
         corridor), the motion along it from the points on surfaces across it that both scans see
         (:func:`_along_shift`), fused as one more observed direction."""
         sp, mo = self.params.segmentation, self.params.motion
-        if self._last_scan is None or mo.scan_along_min_points <= 0:
+        if last_scan is None or mo.scan_along_min_points <= 0:
             return pose, q
         # the kernel's radius: two scans sample a surface at different places, a beam spacing
         # apart, and far rough surfaces scatter by 3-5 cm at 10 m in the real logs
@@ -1064,10 +1083,10 @@ class Localizer:
         u = np.ascontiguousarray(vec[:, 1])
         gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
         p_now = _to_map(points[_densely_sampled(points, sp)], pose)
-        p_now = p_now[_in_view(p_now, self._last_scan, gate + tol)]
+        p_now = p_now[_in_view(p_now, last_scan, gate + tol)]
         if p_now.shape[0] < mo.scan_along_min_points:
             return pose, q
-        found = _along_shift(p_now, self._last_scan.surfaces, u, gate, tol, mo.scan_along_min_points)
+        found = _along_shift(p_now, last_scan.surfaces, u, gate, tol, mo.scan_along_min_points)
         if found is None:
             return pose, q
         shift, var, _ = found
@@ -1092,6 +1111,35 @@ class Localizer:
             np.asarray(pose, np.float64).copy(),
             (float(bearing.min()), float(bearing.max())),
             float(np.hypot(points[:, 0], points[:, 1]).max()),
+        )
+
+    def _update_laser_odometry(self, res: StepResult) -> None:
+        """With odometry, once the map has corrected no scan for ``motion.scan_match_after_s``: the
+        reference scan of laser odometry, renewed once the robot has moved
+        ``motion.scan_match_keyframe_m`` or turned ``scan_match_keyframe_rad`` from it (a reference
+        per scan would add up one match error per scan)."""
+        mo = self.params.motion
+        since = self._unmatched_since
+        odom = self._odom_now
+        on = (
+            mo.scan_match_when_unmatched
+            and odom is not None
+            and since is not None
+            and self._unmatched_t - since >= mo.scan_match_after_s
+            and self._prev_vectors is not None
+            and np.isfinite(res.pose).all()
+        )
+        if not on:
+            self._lo_ref = None
+            return
+        ref = self._lo_ref
+        if ref is not None:
+            d = relative(ref.pose, res.pose)
+            if math.hypot(d[0], d[1]) < mo.scan_match_keyframe_m and abs(d[2]) < mo.scan_match_keyframe_rad:
+                return
+        self._remember_points(res.points_xy, res.pose)
+        self._lo_ref = _Reference(
+            self._prev_vectors, self._last_scan, res.pose.copy(), res.cov.copy(), tuple(float(v) for v in odom)
         )
 
     def _odom_at(self, scan: Scan) -> tuple[float, float, float] | None:
@@ -1124,7 +1172,16 @@ class Localizer:
             return pose, cov_prev + q
         if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
-        return predict(self.pose, self.cov, relative(self._last_odom, odom), self.params.motion)
+        delta = relative(self._last_odom, odom)
+        ref = self._lo_ref
+        if ref is not None:
+            # the map has corrected no scan for a while: the odometry since the reference scan is
+            # refined by matching this scan to it (laser odometry), so that the odometry's drift
+            # does not add up while the map says nothing
+            pose_o, f, q_o = _motion_parts(ref.pose, relative(ref.odom, odom), self.params.motion)
+            pose, q = self._motion_from_scans(scan, pose_o, 0.5 * (q_o + q_o.T), (ref.vectors, ref.surfaces))
+            return pose, _propagated(ref.cov, f, q)
+        return predict(self.pose, self.cov, delta, self.params.motion)
 
     def step(self, scan: Scan) -> StepResult:
         """Predict from the scan's odometry, correct with the scan, confirm, judge the health;
@@ -1146,8 +1203,14 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = (res.vectors, np.array(res.pose, np.float64)) if len(res.vectors) else None
+        if res.status in _ACCEPTED:
+            self._unmatched_since = None
+        elif self._unmatched_since is None:
+            self._unmatched_since = float(scan.t)
+        self._unmatched_t = float(scan.t)
         if scan.odom_pose is None:
             self._remember_points(res.points_xy, res.pose)
+        self._update_laser_odometry(res)
         jumped, self._jumped = self._jumped, False
         if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
             if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():

@@ -330,6 +330,29 @@ class MotionParams(_Validated):
         "that both scans see (door jambs, boxes, an end wall), when at least this many agree (0: never)",
         1,
     )
+    scan_match_when_unmatched: bool = _p(
+        True,
+        "on/off",
+        0,
+        1,
+        "with odometry: while the map corrects no scan (clutter, a stretch the map lacks), each odometry "
+        "increment is refined by matching the scan to the last one (laser odometry), as without odometry",
+    )
+    scan_match_after_s: float = _p(
+        1.0,
+        "s",
+        0.0,
+        60.0,
+        "with odometry: laser odometry starts once the map has corrected no scan for this long "
+        "(a short gap is the odometry's to bridge)",
+        0.1,
+    )
+    scan_match_keyframe_m: float = _p(
+        0.3, "m", 0.01, 10.0, "laser odometry: a new reference scan once the robot moved this far from the last", 0.05
+    )
+    scan_match_keyframe_rad: float = _p(
+        0.2, "rad", 0.01, 3.2, "laser odometry: a new reference scan once the robot turned this far", 0.05
+    )
     odom_time_offset_s: float = _p(
         0.0,
         "s",
