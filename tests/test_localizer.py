@@ -163,3 +163,39 @@ def test_scans_without_odometry_are_predicted_at_constant_velocity():
     assert np.median(pred[10:]) < 0.003
     # and its uncertainty grows with the time between scans
     assert res[5].predicted_cov[0, 0] > res[5].cov[0, 0]
+
+
+def test_the_kalman_update_matches_the_textbook_one_with_numpys_pseudo_inverse():
+    """:func:`_fuse` (closed-form small inverses) against the plain numpy formulas, with rank-1, 2
+    and 3 observations, ill-conditioned and singular covariances."""
+    from vecloc.localizer import _fuse
+
+    def reference(pose_pred, cov_pred, est_pose, est_cov, obs):
+        xi = est_pose - pose_pred
+        xi[2] = math.atan2(math.sin(xi[2]), math.cos(xi[2]))
+        y, r = obs @ xi, obs @ est_cov @ obs.T
+        s_inv = np.linalg.pinv(obs @ cov_pred @ obs.T + r)
+        k = cov_pred @ obs.T @ s_inv
+        pose = pose_pred + k @ y
+        pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
+        ikl = np.eye(3) - k @ obs
+        cov = ikl @ cov_pred @ ikl.T + k @ r @ k.T
+        return pose, 0.5 * (cov + cov.T), math.sqrt(max(float(y @ s_inv @ y), 0.0))
+
+    rng = np.random.default_rng(5)
+    for it in range(600):
+        a, b = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        cov_pred = a @ a.T * 10 ** rng.uniform(-7, 0)
+        est_cov = b @ b.T * 10 ** rng.uniform(-7, 0)
+        if it % 5 == 0:  # singular: nothing known about one direction
+            cov_pred[2, :] = cov_pred[:, 2] = 0.0
+            est_cov[2, :] = est_cov[:, 2] = 0.0
+        k = int(rng.integers(1, 4))
+        obs = np.eye(3)[:k].copy() if it % 2 else np.linalg.qr(rng.normal(size=(3, 3)))[0][:k].copy()
+        pose_pred = rng.normal(size=3)
+        est_pose = pose_pred + 0.1 * rng.normal(size=3)
+        want = reference(pose_pred.copy(), cov_pred, est_pose, est_cov, obs)
+        got = _fuse(pose_pred.copy(), cov_pred, est_pose, est_cov, obs)
+        np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-6, atol=1e-6 * np.abs(want[1]).max() + 1e-300)
+        assert got[2] == pytest.approx(want[2], rel=1e-6, abs=1e-9)

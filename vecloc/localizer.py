@@ -125,6 +125,57 @@ def _weights(vectors: ScanVectors, min_sigma_m: float) -> np.ndarray:
 
 
 @nb.njit(cache=True)
+def _mat_mul(a, b):
+    """``a @ b`` for the small matrices of :func:`_fuse` (a loop: BLAS costs more at this size)."""
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for m in range(a.shape[1]):
+                acc += a[i, m] * b[m, j]
+            out[i, j] = acc
+    return out
+
+
+@nb.njit(cache=True)
+def _sym_pinv(s):
+    """The pseudo-inverse of a small symmetric positive semi-definite matrix: its inverse in closed
+    form when well conditioned, numpy's ``pinv`` otherwise."""
+    k = s.shape[0]
+    tr = 0.0
+    for i in range(k):
+        tr += abs(s[i, i])
+    out = np.empty((k, k))
+    if k == 1:
+        if s[0, 0] > 1e-300:
+            out[0, 0] = 1.0 / s[0, 0]
+            return out
+    elif k == 2:
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+        if det > 1e-10 * tr * tr:
+            out[0, 0], out[1, 1] = s[1, 1] / det, s[0, 0] / det
+            out[0, 1], out[1, 0] = -s[0, 1] / det, -s[1, 0] / det
+            return out
+    elif k == 3:
+        c00 = s[1, 1] * s[2, 2] - s[1, 2] * s[2, 1]
+        c01 = s[1, 2] * s[2, 0] - s[1, 0] * s[2, 2]
+        c02 = s[1, 0] * s[2, 1] - s[1, 1] * s[2, 0]
+        det = s[0, 0] * c00 + s[0, 1] * c01 + s[0, 2] * c02
+        if det > 1e-10 * tr * tr * tr:
+            out[0, 0] = c00 / det
+            out[1, 0] = c01 / det
+            out[2, 0] = c02 / det
+            out[0, 1] = (s[0, 2] * s[2, 1] - s[0, 1] * s[2, 2]) / det
+            out[1, 1] = (s[0, 0] * s[2, 2] - s[0, 2] * s[2, 0]) / det
+            out[2, 1] = (s[0, 1] * s[2, 0] - s[0, 0] * s[2, 1]) / det
+            out[0, 2] = (s[0, 1] * s[1, 2] - s[0, 2] * s[1, 1]) / det
+            out[1, 2] = (s[0, 2] * s[1, 0] - s[0, 0] * s[1, 2]) / det
+            out[2, 2] = (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]) / det
+            return out
+    return np.linalg.pinv(s)
+
+
+@nb.njit(cache=True)
 def _fuse(pose_pred, cov_pred, est_pose, est_cov, obs):
     """Kalman update with the observed part y = L xi of the correction xi (L = ``obs``, k x 3).
 
@@ -132,16 +183,19 @@ def _fuse(pose_pred, cov_pred, est_pose, est_cov, obs):
     """
     xi = est_pose - pose_pred
     xi[2] = math.atan2(math.sin(xi[2]), math.cos(xi[2]))
-    y = obs @ xi
-    r = obs @ est_cov @ obs.T
-    s = obs @ cov_pred @ obs.T + r
-    s_inv = np.linalg.pinv(s)
-    d2 = y @ s_inv @ y
-    k = cov_pred @ obs.T @ s_inv
-    pose = pose_pred + k @ y
+    obs_t = np.ascontiguousarray(obs.T)
+    y = _mat_mul(obs, xi.reshape(3, 1))
+    r = _mat_mul(_mat_mul(obs, est_cov), obs_t)
+    s = _mat_mul(_mat_mul(obs, cov_pred), obs_t) + r
+    s_inv = _sym_pinv(0.5 * (s + s.T))
+    d2 = _mat_mul(_mat_mul(y.T, s_inv), y)[0, 0]
+    k = _mat_mul(_mat_mul(cov_pred, obs_t), s_inv)
+    pose = pose_pred + _mat_mul(k, y)[:, 0]
     pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
-    ikl = np.eye(3) - k @ obs
-    cov = ikl @ cov_pred @ ikl.T + k @ r @ k.T
+    ikl = np.eye(3) - _mat_mul(k, obs)
+    cov = _mat_mul(_mat_mul(ikl, cov_pred), np.ascontiguousarray(ikl.T)) + _mat_mul(
+        _mat_mul(k, r), np.ascontiguousarray(k.T)
+    )
     return pose, 0.5 * (cov + cov.T), math.sqrt(max(d2, 0.0))
 
 
