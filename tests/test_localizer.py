@@ -199,3 +199,16 @@ def test_the_kalman_update_matches_the_textbook_one_with_numpys_pseudo_inverse()
         np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-6, atol=1e-6 * np.abs(want[1]).max() + 1e-300)
         assert got[2] == pytest.approx(want[2], rel=1e-6, abs=1e-9)
+
+
+def test_the_major_axis_is_numpys_largest_eigenvector():
+    from vecloc.localizer import _major_axis, _max_var_xy
+
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        a = rng.normal(size=(3, 3))
+        cov = a @ a.T * 10 ** rng.uniform(-6, 2)
+        lam, vec = np.linalg.eigh(cov[:2, :2])
+        u = _major_axis(cov)
+        assert abs(abs(float(u @ vec[:, 1])) - 1.0) < 1e-9 or lam[1] - lam[0] < 1e-9 * lam[1]
+        assert _max_var_xy(cov) == pytest.approx(lam[1], rel=1e-9, abs=1e-300)

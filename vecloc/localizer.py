@@ -114,8 +114,15 @@ def _motion_parts(pose, delta, params: MotionParams) -> tuple[np.ndarray, np.nda
     var_side = (params.lateral_per_trans * ds) ** 2
     var_rot = (params.rot_per_rot * adth) ** 2 + (params.rot_per_trans * ds) ** 2
     f = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    q = rot @ np.diag([var_along, var_side, var_rot]) @ rot.T
+    # rot diag(var_along, var_side, var_rot) rot^T, written out
+    cc, ss, cs = c * c, s * s, c * s * (var_along - var_side)
+    q = np.array(
+        [
+            [cc * var_along + ss * var_side, cs, 0.0],
+            [cs, ss * var_along + cc * var_side, 0.0],
+            [0.0, 0.0, var_rot],
+        ]
+    )
     return new, f, q
 
 
@@ -258,6 +265,14 @@ def _with_cov(est: PoseEstimate, cov: np.ndarray) -> PoseEstimate:
     return PoseEstimate(
         est.pose, est.correction, cov, est.observable, est.singular, est.ok, est.residual_rms_m, est.cost, est.n_roots
     )
+
+
+def _major_axis(cov) -> np.ndarray:
+    """The unit direction (2,) of the largest variance of the position block of ``cov`` (the
+    eigenvector of :func:`_max_var_xy`'s eigenvalue; x for a round one)."""
+    a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+    ang = 0.5 * math.atan2(2.0 * b, a - d)
+    return np.array([math.cos(ang), math.sin(ang)])
 
 
 def _max_var_xy(cov) -> float:
@@ -878,12 +893,12 @@ class _Segments:
     start_xy: np.ndarray
     end_xy: np.ndarray
 
-    @property
+    @functools.cached_property
     def lengths_m(self) -> np.ndarray:
         d = self.end_xy - self.start_xy
         return np.hypot(d[:, 0], d[:, 1])
 
-    @property
+    @functools.cached_property
     def unit_directions(self) -> np.ndarray:
         d = self.end_xy - self.start_xy
         return np.ascontiguousarray(d / np.maximum(self.lengths_m, 1e-300)[:, None])
@@ -1068,13 +1083,9 @@ class Localizer:
         cov = _propagated(self.cov, f, q)  # predict()'s, less the motion's own noise below
         q = 0.5 * (q + q.T)
         # the velocity itself is uncertain: the noise grows with time, moving or not
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        q_v = (
-            rot
-            @ np.diag([(mp.no_odom_speed_sigma_mps * dt) ** 2] * 2 + [(mp.no_odom_turn_sigma_radps * dt) ** 2])
-            @ rot.T
-        )
+        # (the same std-dev along and across: round, whatever the heading)
+        v_xy = (mp.no_odom_speed_sigma_mps * dt) ** 2
+        q_v = np.diag([v_xy, v_xy, (mp.no_odom_turn_sigma_radps * dt) ** 2])
         return pose, cov - q, q + q_v
 
     def _motion_from_scans(self, scan: Scan, pose_cv, q_cv, ref=None) -> tuple[np.ndarray, np.ndarray]:
@@ -1088,15 +1099,16 @@ class Localizer:
         prev_vectors, last_scan = (self._prev_vectors, self._last_scan) if ref is None else ref
         if prev_vectors is None or len(prev_vectors[0]) < self.params.estimation.min_matches:
             return pose_cv, q_cv
-        prev = prev_vectors[0].transformed(prev_vectors[1])
+        # the reference's vectors as map segments: only their end points are read
+        prev_v, prev_pose = prev_vectors
         sp, mp, ep = self.params.segmentation, self.params.matching, self.params.estimation
         points = scan_points_xy(scan, sp.min_range_m, sp.max_range_m)
         vectors = extract_vectors(points, sp)
         self._extracted = (scan, points, vectors)
         if len(vectors) < ep.min_matches:
             return pose_cv, q_cv
-        segs = _Segments(prev.start_xy, prev.end_xy)
-        cand = np.arange(len(prev), dtype=np.int64)
+        segs = _Segments(_to_map(prev_v.start_xy, prev_pose), _to_map(prev_v.end_xy, prev_pose))
+        cand = np.arange(len(prev_v), dtype=np.int64)
         ep_s = _scan_match_params(ep, sp.range_sigma_m)
         w = _weights(vectors, ep.min_sigma_m)
         max_angle, var_theta, _ = _gates(q_cv, mp)
@@ -1130,11 +1142,10 @@ class Localizer:
         # the kernel's radius: two scans sample a surface at different places, a beam spacing
         # apart, and far rough surfaces scatter by 3-5 cm at 10 m in the real logs
         tol = max(5.0 * sp.range_sigma_m, 0.05)
-        lam, vec = np.linalg.eigh(q[:2, :2])
-        sig_u = math.sqrt(max(float(lam[1]), 0.0))
+        sig_u = math.sqrt(_max_var_xy(q))
+        u = _major_axis(q)
         if not open_ and sig_u * math.sqrt(mo.scan_along_min_points) <= tol:
             return pose, q  # the vectors fixed the motion better than the points could tell
-        u = np.ascontiguousarray(vec[:, 1])
         gate = min(max(self.params.matching.gate_sigma * sig_u, 2.0 * tol), self.params.matching.max_distance_cap_m)
         p_now = _to_map(points[_densely_sampled(points, sp)], pose)
         p_now = p_now[_in_view(p_now, last_scan, gate + tol)]
@@ -1164,7 +1175,7 @@ class Localizer:
             _scan_surfaces(points, self.params.segmentation, pose),
             np.asarray(pose, np.float64).copy(),
             (float(bearing.min()), float(bearing.max())),
-            float(np.hypot(points[:, 0], points[:, 1]).max()),
+            math.sqrt(_max_range2(np.ascontiguousarray(points, np.float64))),
         )
 
     def _update_laser_odometry(self, res: StepResult) -> None:
