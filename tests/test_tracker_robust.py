@@ -352,3 +352,39 @@ def test_where_the_map_says_nothing_the_scans_refine_the_odometry(clean_run):
     drifted = np.hypot(*(np.asarray(scans[b].odom_pose[:2]) - np.asarray(scans[a].odom_pose[:2])))
     assert errs[False] > 0.05 * drifted  # the odometry alone drifts by several centimetres
     assert errs[True] < 0.25 * errs[False]
+
+
+def test_the_best_pose_near_a_wrong_one_is_the_true_one(clean_run):
+    """``GlobalTracker.refine_near``: from a pose 0.8 m and 1 deg off, the grid of seeds around it
+    finds the true pose on one scan."""
+    from vecloc.globalloc import GlobalTracker
+
+    tracker = GlobalTracker(clean_run.map)
+    k = 300
+    truth = clean_run.truth_xyt[k]
+    off = truth + np.array([0.7, -0.4, math.radians(1.0)])
+    near = tracker.refine_near(clean_run.scans[k], off, 1.5, 0.5)
+    assert near is not None
+    assert math.hypot(*(near.pose[:2] - truth[:2])) < 0.03
+    assert abs(math.remainder(near.pose[2] - truth[2], math.tau)) < math.radians(0.5)
+    assert tracker.n_updates == 0  # the tracker's own state is untouched
+
+
+def test_a_robot_lost_in_clutter_does_not_jump_to_a_look_alike_far_away():
+    """A 70 % clutter hall (`vecloc bench robustness`: hall-0-70/odom5): lost for a minute among
+    objects the map lacks, the tracked pose drifts by about a metre. A global hypothesis 26 m away
+    explained the scans better than the tracked pose and was taken; it must also beat the poses
+    near the tracked one (``tracking.relocalize_local_m``), and does not."""
+    from vecloc.bench.robustness import ODOM_PERIOD_S, ODOM_SPEED_MPS, Group, _world
+    from vecloc.sim.procedural import suite_config
+    from vecloc.sim.simulate import with_odometry_noise
+
+    g = Group("hall", 0, 0.7, ("odom",))
+    world = _world("hall", 0, 0.7, None)
+    cfg = suite_config(speed_mps=ODOM_SPEED_MPS, scan_period_s=ODOM_PERIOD_S, odom_noise_frac=0.1, seed=g.sim_seed)
+    run = with_odometry_noise(simulate_run(world, cfg, max_scans=3600), 0.05)
+    loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
+    res = [loc.step(s) for s in run.scans]
+    err = _errors(run, res)
+    assert sum(r.status is Status.LOST for r in res) > 500  # it was lost for long
+    assert err.max() < 2.0

@@ -1015,7 +1015,7 @@ class Localizer:
         self._reloc_t: float | None = None
         self._reloc_best: tuple[np.ndarray, np.ndarray] | None = None  # (winner, tracked pose) last search
         self._reloc_count = 0  # consecutive searches that agreed on the winner
-        self._reloc_cost_s = 0.0  # CPU time of the last global search
+        self._reloc_cost_s = 0.0  # the modelled CPU time of the last global search
         if isinstance(init_pose, str):
             if init_pose != "global":
                 raise EstimationError(f"init_pose must be a pose, None or 'global', got {init_pose!r}")
@@ -1396,9 +1396,11 @@ class Localizer:
     def _global_update(self, scan: Scan, odom, poses=()):
         """One scan of evidence for the global localizer, with the odometry since its last one."""
         delta = None if odom is None or self._reloc_odom is None else relative(self._reloc_odom, odom)
-        t0 = time.perf_counter()
-        result = self._global_tracker().update(scan, delta, poses=poses)
-        self._reloc_cost_s = time.perf_counter() - t0
+        tracker = self._global_tracker()
+        result = tracker.update(scan, delta, poses=poses)
+        # its cost counted in refinements, not measured: the pacing, and so every pose, is the same
+        # on any machine and under any load (replays are reproducible)
+        self._reloc_cost_s = tracker.last_refinements * self.params.tracking.relocalize_refinement_s
         self._reloc_running = True
         self._reloc_odom = odom
         self._reloc_t = float(scan.t)
@@ -1506,6 +1508,20 @@ class Localizer:
         lost_for = res.t - (since if since is not None else res.t)
         if not ok or self._reloc_count < tp.relocalize_confirm or lost_for < tp.relocalize_after_s:
             return res
+        d = best.pose - res.pose
+        if tp.relocalize_local_m > 0 and (
+            math.hypot(d[0], d[1]) > tp.relocalize_local_m or abs(wrap_angle(d[2])) > tp.relocalize_local_rad
+        ):
+            # a jump far from the tracked pose: a robot lost in clutter or in a stretch the map
+            # lacks is far more often near its tracked pose than carried away, so the winner must
+            # also beat every pose near the tracked one by the same rule as the tracked pose itself
+            near = self._global_tracker().refine_near(scan, res.pose, tp.relocalize_local_m, 0.5)
+            if near is not None:
+                local = self._explained_at(res.points_xy, near.pose)
+                if there < max(tp.relocalize_gain * local, local + tp.relocalize_margin):
+                    self._reloc_count = 0
+                    self._reloc_best = None
+                    return res
         cov = self._adopt(best, res.t, self._odom_now)
         pose = np.asarray(best.pose, np.float64).copy()
         self._typical_explained = best.explained_fraction if best.explained_fraction > 0 else math.nan

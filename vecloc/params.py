@@ -416,7 +416,8 @@ class TrackingParams(_Validated):
         "1",
         0.01,
         1.0,
-        "while lost, global searches take at most about this share of the log's time (a costly one waits longer)",
+        "while lost, global searches take at most about this share of the log's time (a costly one waits longer; "
+        "their cost in refinements times relocalize_refinement_s)",
         0.01,
     )
     relocalize_gain: float = _p(
@@ -433,6 +434,25 @@ class TrackingParams(_Validated):
     relocalize_confirm: int = _p(
         2, "searches", 1, 100, "consecutive global searches that must agree on the winner before it is taken", 1
     )
+    relocalize_refinement_s: float = _p(
+        0.0005,
+        "s",
+        0.0,
+        0.1,
+        "the CPU time one refinement of a global search counts as in that share (about this on a 2-core x86 "
+        "of 2024; a model, not a measurement, so that a replay gives the same poses on any machine)",
+        0.0001,
+    )
+    relocalize_local_m: float = _p(
+        1.5,
+        "m",
+        0.0,
+        20.0,
+        "a relocalization farther than this from the tracked pose must also beat the best pose within this "
+        "distance of it (0: never checked)",
+        0.1,
+    )
+    relocalize_local_rad: float = _p(0.5, "rad", 0.0, 3.2, "... or turned more than this from it", 0.05)
     relocalize_agree_m: float = _p(
         0.5, "m", 0.01, 10.0, "how close consecutive winners must be (after the motion between them)", 0.01
     )

@@ -104,6 +104,9 @@ class GlobalTracker:
         self._null = 0.0
         self._origins: tuple[np.ndarray | None, ...] = ()
         self.n_updates = 0
+        #: refinements (matching and estimation from one pose, then a score) the last update made:
+        #: its cost in units that do not depend on the machine
+        self.last_refinements = 0
 
     def reset(self) -> None:
         """Forget every hypothesis and scan (the robot was carried, or a new start)."""
@@ -134,6 +137,7 @@ class GlobalTracker:
 
             raise EstimationError(f"odom_delta must be three finite numbers (dx, dy, dtheta), got {odom_delta!r}")
         first_gate = gp.track_distance_m if delta is not None else gp.no_odom_distance_m
+        self.last_refinements = 0
         # 1. carry every hypothesis to this scan, re-refine and re-score it
         moved = [self._carry(tr, sd, delta, first_gate) for tr in self._tracks]
         delta_used: tuple[float, float, float] | None = delta
@@ -148,6 +152,7 @@ class GlobalTracker:
         self._null += w * null_log_likelihood(sd, gp)
         # 2. a fresh search on this scan; poses no hypothesis covers enter, scored on the past scans too
         cands, stats = search(sd, md)
+        self.last_refinements += stats.n_seeds
         new = [c for c in cands if not any(same_pose(c.pose, t.pose, gp) for t in carried)]
         for c in new[: gp.max_new_per_scan]:
             carried.append(self._newcomer(c, first_gate, w))
@@ -156,6 +161,7 @@ class GlobalTracker:
             if p.shape != (3,) or not np.isfinite(p).all() or any(same_pose(p, t.pose, gp) for t in carried):
                 continue
             c = candidate_at(sd, md, p, first_gate, slide=False)
+            self.last_refinements += 1
             if c is None:
                 sc = score_points(sd, md, p)
                 c = Candidate(
@@ -175,6 +181,25 @@ class GlobalTracker:
         # 4. decide
         status, ratio = self._decide()
         return self._result(status, ratio, stats)
+
+    def refine_near(self, scan: Scan, pose, radius_m: float, step_m: float) -> Candidate | None:
+        """The best pose near ``pose`` on this one scan: refined from a grid of positions ``step_m``
+        apart within ``radius_m`` (the heading as given), scored like every hypothesis; None if
+        nothing there matches. The tracker's state is unchanged."""
+        gp = self.params
+        sd = prepare_scan(scan, gp, self._segmentation)
+        p0 = np.asarray(pose, np.float64)
+        n = int(radius_m / step_m)
+        best: Candidate | None = None
+        for i in range(-n, n + 1):
+            for j in range(-n, n + 1):
+                if math.hypot(i, j) * step_m > radius_m + 1e-9:
+                    continue
+                seed = p0 + np.array([i * step_m, j * step_m, 0.0])
+                c = candidate_at(sd, self._md, seed, gp.track_distance_m, slide=False)
+                if c is not None and (best is None or c.log_likelihood > best.log_likelihood):
+                    best = c
+        return best
 
     def _decide(self) -> tuple[GlobalStatus, float]:
         gp = self.params
@@ -203,6 +228,7 @@ class GlobalTracker:
         pred = np.array(compose(tr.pose, delta)) if delta is not None else tr.pose
         # along parallel walls the odometry carries the position (no sliding to a look-alike place)
         c = candidate_at(sd, self._md, pred, first_gate, slide=False)
+        self.last_refinements += 1
         if c is None:
             # nothing matched: keep the prediction, score it as it is
             sc = score_points(sd, self._md, pred)
@@ -257,6 +283,7 @@ class GlobalTracker:
             # the pose at scan k-1: undo the motion from k-1 to k
             pose = np.array(compose(pose, relative(d, (0.0, 0.0, 0.0))))
             back = candidate_at(past[k - 1].sd, self._md, pose, first_gate, slide=False)
+            self.last_refinements += 1
             if back is None:
                 sc = score_points(past[k - 1].sd, self._md, pose)
                 back = Candidate(
