@@ -1509,12 +1509,16 @@ class Localizer:
         if not ok or self._reloc_count < tp.relocalize_confirm or lost_for < tp.relocalize_after_s:
             return res
         d = best.pose - res.pose
-        if tp.relocalize_local_m > 0 and (
-            math.hypot(d[0], d[1]) > tp.relocalize_local_m or abs(wrap_angle(d[2])) > tp.relocalize_local_rad
+        if (
+            tp.relocalize_local_m > 0
+            and not uncertain
+            and (math.hypot(d[0], d[1]) > tp.relocalize_local_m or abs(wrap_angle(d[2])) > tp.relocalize_local_rad)
         ):
-            # a jump far from the tracked pose: a robot lost in clutter or in a stretch the map
-            # lacks is far more often near its tracked pose than carried away, so the winner must
-            # also beat every pose near the tracked one by the same rule as the tracked pose itself
+            # a jump far from a tracked pose that is not uncertain (lost because the map explains too
+            # little: clutter, a stretch the map lacks): such a robot is far more often near its
+            # tracked pose than carried away, so the winner must also beat every pose near the
+            # tracked one by the same rule as the tracked pose itself. (A pose lost for being too
+            # uncertain, drifting along a corridor without odometry, can be metres off: not checked.)
             near = self._global_tracker().refine_near(scan, res.pose, tp.relocalize_local_m, 0.5)
             if near is not None:
                 local = self._explained_at(res.points_xy, near.pose)

@@ -448,8 +448,8 @@ class TrackingParams(_Validated):
         "m",
         0.0,
         20.0,
-        "a relocalization farther than this from the tracked pose must also beat the best pose within this "
-        "distance of it (0: never checked)",
+        "a relocalization farther than this from a tracked pose lost in clutter (not too uncertain) must also "
+        "beat the best pose within this distance of it (0: never checked)",
         0.1,
     )
     relocalize_local_rad: float = _p(0.5, "rad", 0.0, 3.2, "... or turned more than this from it", 0.05)
