@@ -92,7 +92,10 @@ def test_space_is_conditional_and_samples_valid_sets():
                                                   "tracking.relocalize_period_s": 1.0, "tracking.relocalize_margin": 0.3,
                                                   "tracking.relocalize_confirm": 3, "tracking.relocalize_agree_m": 1.0,
                                                   "tracking.relocalize_after_s": 2.0,
-                                                  "tracking.relocalize_cpu_share": 0.5}))  # fmt: skip
+                                                  "tracking.relocalize_cpu_share": 0.5,
+                                                  "tracking.relocalize_refinement_s": 0.001,
+                                                  "tracking.relocalize_local_m": 2.0,
+                                                  "tracking.relocalize_local_rad": 0.4}))  # fmt: skip
     assert "estimation.consensus_m" not in off and off["tracking.relocalize_gain"] == 3.0
     # random samples from the whole valid ranges always make a valid parameter set
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))

@@ -85,6 +85,9 @@ CONDITIONS: dict[str, tuple[str, Callable[[Any], bool]]] = {
             "relocalize_confirm",
             "relocalize_agree_m",
             "relocalize_after_s",
+            "relocalize_refinement_s",
+            "relocalize_local_m",
+            "relocalize_local_rad",
         )
     },
 }
