@@ -335,8 +335,8 @@ class MotionParams(_Validated):
         "on/off",
         0,
         1,
-        "with odometry: while the map corrects no scan (clutter, a stretch the map lacks), each odometry "
-        "increment is refined by matching the scan to the last one (laser odometry), as without odometry",
+        "with odometry: while the map corrects no scan (clutter, a stretch the map lacks), the odometry since a "
+        "reference scan is refined by matching the scan to it (laser odometry), as without odometry",
     )
     scan_match_after_s: float = _p(
         1.0,
@@ -439,8 +439,8 @@ class TrackingParams(_Validated):
         "s",
         0.0,
         0.1,
-        "the CPU time one refinement of a global search counts as in that share (about this on a 2-core x86 "
-        "of 2024; a model, not a measurement, so that a replay gives the same poses on any machine)",
+        "the CPU time one refinement of a global search counts as in that share (0.45-0.6 ms measured on the "
+        "real logs; a model, not a measurement, so that a replay gives the same poses on any machine)",
         0.0001,
     )
     relocalize_local_m: float = _p(
