@@ -458,8 +458,7 @@ def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: Lo
 
 def _to_map(points_xy: np.ndarray, pose) -> np.ndarray:
     """Points (K, 2) in the robot frame placed in the map frame at ``pose`` (x, y, theta)."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return points_xy @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], np.float64)
+    return _to_map_nb(np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2), np.asarray(pose, np.float64))
 
 
 @nb.njit(cache=True)
@@ -597,12 +596,12 @@ def _scan_surfaces(points: np.ndarray, sp, pose=(0.0, 0.0, 0.0)) -> np.ndarray:
         return np.zeros((0, 4))
     pts = np.ascontiguousarray(points, dtype=np.float64)
     linked = _linked(pts, float(sp.max_gap_m), float(sp.max_gap_ratio))
-    return _polyline_segments(_to_map_nb(pts, np.asarray(pose, np.float64)), linked, 2.0 * sp.range_sigma_m)
+    return _polyline_segments(_to_map(pts, pose), linked, 2.0 * sp.range_sigma_m)
 
 
 @nb.njit(cache=True)
 def _to_map_nb(points, pose):
-    """:func:`_to_map` compiled, for contiguous (K, 2) float64 points."""
+    """:func:`_to_map`'s loop, on contiguous (K, 2) float64 points."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     out = np.empty_like(points)
     for i in range(points.shape[0]):
@@ -943,10 +942,10 @@ class _Pending:
 @dataclass(frozen=True, eq=False)
 class _Reference:
     """Laser odometry's reference scan: its vectors (robot frame) with the pose they are placed
-    at, its surfaces, its pose and covariance, and its odometry pose."""
+    at, its surfaces and view, its pose and covariance, and its odometry pose."""
 
     vectors: tuple
-    surfaces: _LastScan | None
+    last_scan: _LastScan | None
     pose: np.ndarray
     cov: np.ndarray
     odom: tuple[float, float, float]
@@ -1029,7 +1028,6 @@ class Localizer:
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists = _Twists(128)  # (t, body velocity) without odometry
         self._unmatched_since: float | None = None  # since when the map has corrected no scan
-        self._unmatched_t = 0.0  # the time of the last scan
         self._lo_ref: _Reference | None = None  # laser odometry's reference scan
         self._relocalizer = relocalizer
         self.searching = False  # no pose yet: global localization is gathering evidence
@@ -1104,7 +1102,6 @@ class Localizer:
             delta = se2_exp((tw[0] * dt, tw[1] * dt, tw[2] * dt))
         pose, f, q = _motion_parts(self.pose, delta, mp)
         cov = _propagated(self.cov, f, q)  # predict()'s, less the motion's own noise below
-        q = 0.5 * (q + q.T)
         # the velocity itself is uncertain: the noise grows with time, moving or not
         # (the same std-dev along and across: round, whatever the heading)
         v_xy = (mp.no_odom_speed_sigma_mps * dt) ** 2
@@ -1205,13 +1202,17 @@ class Localizer:
         ``motion.scan_match_keyframe_m`` or turned ``scan_match_keyframe_rad`` from it (a reference
         per scan would add up one match error per scan)."""
         mo = self.params.motion
+        if res.status in _ACCEPTED:
+            self._unmatched_since = None
+        elif self._unmatched_since is None:
+            self._unmatched_since = float(res.t)
         since = self._unmatched_since
         odom = self._odom_now
         on = (
             mo.scan_match_when_unmatched
             and odom is not None
             and since is not None
-            and self._unmatched_t - since >= mo.scan_match_after_s
+            and float(res.t) - since >= mo.scan_match_after_s
             and self._prev_vectors is not None
             and np.isfinite(res.pose).all()
         )
@@ -1258,16 +1259,15 @@ class Localizer:
             return pose, cov_prev + q
         if self._last_odom is None:
             return self.pose.copy(), self.cov.copy()
-        delta = relative(self._last_odom, odom)
         ref = self._lo_ref
         if ref is not None:
             # the map has corrected no scan for a while: the odometry since the reference scan is
             # refined by matching this scan to it (laser odometry), so that the odometry's drift
             # does not add up while the map says nothing
             pose_o, f, q_o = _motion_parts(ref.pose, relative(ref.odom, odom), self.params.motion)
-            pose, q = self._motion_from_scans(scan, pose_o, 0.5 * (q_o + q_o.T), (ref.vectors, ref.surfaces))
+            pose, q = self._motion_from_scans(scan, pose_o, q_o, (ref.vectors, ref.last_scan))
             return pose, _propagated(ref.cov, f, q)
-        return predict(self.pose, self.cov, delta, self.params.motion)
+        return predict(self.pose, self.cov, relative(self._last_odom, odom), self.params.motion)
 
     def step(self, scan: Scan) -> StepResult:
         """Predict from the scan's odometry, correct with the scan, confirm, judge the health;
@@ -1289,11 +1289,6 @@ class Localizer:
         self.pose, self.cov = res.pose.copy(), res.cov.copy()
         self._last_t = float(scan.t)
         self._prev_vectors = (res.vectors, np.array(res.pose, np.float64)) if len(res.vectors) else None
-        if res.status in _ACCEPTED:
-            self._unmatched_since = None
-        elif self._unmatched_since is None:
-            self._unmatched_since = float(scan.t)
-        self._unmatched_t = float(scan.t)
         if scan.odom_pose is None:
             self._remember_points(res.points_xy, res.pose)
         self._update_laser_odometry(res)

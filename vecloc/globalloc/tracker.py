@@ -160,8 +160,7 @@ class GlobalTracker:
             p = np.asarray(p, np.float64)
             if p.shape != (3,) or not np.isfinite(p).all() or any(same_pose(p, t.pose, gp) for t in carried):
                 continue
-            c = candidate_at(sd, md, p, first_gate, slide=False)
-            self.last_refinements += 1
+            c = self._refine(sd, p, first_gate)
             if c is None:
                 sc = score_points(sd, md, p)
                 c = Candidate(
@@ -181,6 +180,11 @@ class GlobalTracker:
         # 4. decide
         status, ratio = self._decide()
         return self._result(status, ratio, stats)
+
+    def _refine(self, sd: ScanData, pose, first_gate: float) -> Candidate | None:
+        """:func:`candidate_at` without sliding along a corridor, counted in ``last_refinements``."""
+        self.last_refinements += 1
+        return candidate_at(sd, self._md, pose, first_gate, slide=False)
 
     def refine_near(self, scan: Scan, pose, radius_m: float, step_m: float) -> Candidate | None:
         """The best pose near ``pose`` on this one scan: refined from a grid of positions ``step_m``
@@ -227,8 +231,7 @@ class GlobalTracker:
         """The hypothesis moved by ``delta`` (if any), refined and scored on ``sd``."""
         pred = np.array(compose(tr.pose, delta)) if delta is not None else tr.pose
         # along parallel walls the odometry carries the position (no sliding to a look-alike place)
-        c = candidate_at(sd, self._md, pred, first_gate, slide=False)
-        self.last_refinements += 1
+        c = self._refine(sd, pred, first_gate)
         if c is None:
             # nothing matched: keep the prediction, score it as it is
             sc = score_points(sd, self._md, pred)
@@ -282,8 +285,7 @@ class GlobalTracker:
                 break
             # the pose at scan k-1: undo the motion from k-1 to k
             pose = np.array(compose(pose, relative(d, (0.0, 0.0, 0.0))))
-            back = candidate_at(past[k - 1].sd, self._md, pose, first_gate, slide=False)
-            self.last_refinements += 1
+            back = self._refine(past[k - 1].sd, pose, first_gate)
             if back is None:
                 sc = score_points(past[k - 1].sd, self._md, pose)
                 back = Candidate(
