@@ -458,7 +458,8 @@ def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: Lo
 
 def _to_map(points_xy: np.ndarray, pose) -> np.ndarray:
     """Points (K, 2) in the robot frame placed in the map frame at ``pose`` (x, y, theta)."""
-    return _to_map_nb(np.ascontiguousarray(points_xy, np.float64).reshape(-1, 2), np.asarray(pose, np.float64))
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return points_xy @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], np.float64)
 
 
 @nb.njit(cache=True)
@@ -596,30 +597,7 @@ def _scan_surfaces(points: np.ndarray, sp, pose=(0.0, 0.0, 0.0)) -> np.ndarray:
         return np.zeros((0, 4))
     pts = np.ascontiguousarray(points, dtype=np.float64)
     linked = _linked(pts, float(sp.max_gap_m), float(sp.max_gap_ratio))
-    return _polyline_segments(_to_map(pts, pose), linked, 2.0 * sp.range_sigma_m)
-
-
-@nb.njit(cache=True)
-def _to_map_nb(points, pose):
-    """:func:`_to_map`'s loop, on contiguous (K, 2) float64 points."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    out = np.empty_like(points)
-    for i in range(points.shape[0]):
-        out[i, 0] = points[i, 0] * c - points[i, 1] * s + pose[0]
-        out[i, 1] = points[i, 0] * s + points[i, 1] * c + pose[1]
-    return out
-
-
-@nb.njit(cache=True)
-def _view_of(points):
-    """The smallest and largest bearing [rad] of robot-frame points and their largest range [m]."""
-    lo, hi, r2 = math.inf, -math.inf, 0.0
-    for i in range(points.shape[0]):
-        b = math.atan2(points[i, 1], points[i, 0])
-        lo = min(lo, b)
-        hi = max(hi, b)
-        r2 = max(r2, points[i, 0] * points[i, 0] + points[i, 1] * points[i, 1])
-    return lo, hi, math.sqrt(r2)
+    return _polyline_segments(np.ascontiguousarray(_to_map(pts, pose)), linked, 2.0 * sp.range_sigma_m)
 
 
 def _densely_sampled(points: np.ndarray, sp) -> np.ndarray:
@@ -1190,10 +1168,12 @@ class Localizer:
         if not np.isfinite(pose).all() or points.shape[0] < 2:
             self._last_scan = None
             return
-        pts = np.ascontiguousarray(points, np.float64)
-        lo, hi, reach = _view_of(pts)
+        bearing = np.arctan2(points[:, 1], points[:, 0])
         self._last_scan = _LastScan(
-            _scan_surfaces(pts, self.params.segmentation, pose), np.asarray(pose, np.float64).copy(), (lo, hi), reach
+            _scan_surfaces(points, self.params.segmentation, pose),
+            np.asarray(pose, np.float64).copy(),
+            (float(bearing.min()), float(bearing.max())),
+            math.sqrt(_max_range2(np.ascontiguousarray(points, np.float64))),
         )
 
     def _update_laser_odometry(self, res: StepResult) -> None:
