@@ -313,7 +313,17 @@ class Dashboard(DashboardSources):
                 self._served.set()
                 self.state.rerun_gate.set()
 
-        # the browser applies its initial camera when it has the scene: place it again after that
+        # the browser applies its initial camera when it has the scene: place it again after that,
+        # on its first camera report (a loaded machine can take longer than the timer)
+        first = {"done": False}
+
+        @client.camera.on_update
+        def _first_report(_cam) -> None:
+            if first["done"]:
+                return
+            first["done"] = True
+            threading.Thread(target=again, daemon=True).start()
+
         threading.Timer(0.8, again).start()
 
     def config_folder(self, text: str, *, create: bool = True) -> Path:

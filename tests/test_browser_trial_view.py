@@ -36,6 +36,8 @@ def page(dash, browser):
         follow = p.get_by_text("Follow robot", exact=True).first
         follow.click()  # off in the GUI too
         _wait("follow off", lambda: not dash.panels["run"].gui_follow.value, 10, p)
+        # the tests start from the north-up view the dashboard places once the browser has its scene
+        _wait("the top-down view", lambda: _straight_down(_client(dash).camera), 20, p)
         yield p
 
 
