@@ -51,6 +51,92 @@ class PoseEstimate:
 
 
 @nb.njit(cache=True)
+def _horner(c, n, x):
+    """The polynomial c[0] x^(n-1) + ... + c[n-1] at x."""
+    y = c[0]
+    for i in range(1, n):
+        y = y * x + c[i]
+    return y
+
+
+@nb.njit(cache=True)
+def _root_in(c, n, a, b, fa):
+    """The root of a polynomial monotone on [a, b] whose values at a and b differ in sign
+    (safeguarded Newton: a step that leaves the bracket is a bisection)."""
+    x = 0.5 * (a + b)
+    for _ in range(100):
+        f = _horner(c, n, x)
+        if f == 0.0:
+            return x
+        if (f < 0.0) == (fa < 0.0):
+            a, fa = x, f
+        else:
+            b = x
+        df = c[0] * (n - 1)
+        for i in range(1, n - 1):
+            df = df * x + c[i] * (n - 1 - i)
+        nx = x - f / df if df != 0.0 else 0.5 * (a + b)
+        if not (a < nx < b):
+            nx = 0.5 * (a + b)
+        if abs(nx - x) <= 4e-16 * max(1.0, abs(x)):
+            return nx
+        x = nx
+    return x
+
+
+@nb.njit(cache=True)
+def _quartic_roots_in(c3, c2, c1, c0, lo, hi, out):
+    """The real roots in [lo, hi] of x^4 + c3 x^3 + c2 x^2 + c1 x + c0, into ``out``; returns
+    their count (``out`` holds at least 8). Real arithmetic only: each derivative's roots split [lo, hi] into stretches where
+    the next polynomial up is monotone, and a stretch whose ends differ in sign holds one root,
+    found by safeguarded Newton. A double root (the polynomial touches zero at a root of its
+    derivative) is kept when the value there is within rounding of zero. Replaces the companion
+    matrix's eigenvalues (LAPACK on a 4 x 4 complex matrix), which cost about ten times more."""
+    polys = np.zeros((4, 5))  # row d: the d-th derivative, highest power first
+    polys[0, 0], polys[0, 1], polys[0, 2], polys[0, 3], polys[0, 4] = 1.0, c3, c2, c1, c0
+    for d in range(1, 4):
+        deg = 4 - d + 1
+        for i in range(deg):
+            polys[d, i] = polys[d - 1, i] * (deg - i)
+    scale = 1.0 + abs(c3) + abs(c2) + abs(c1) + abs(c0)
+    pts = np.empty(6)
+    roots = np.empty(8)  # a root in each of 4 stretches and a touching one at each of 3 ends
+    # the third derivative (24 x + 6 c3) has one root
+    n_r = 0
+    r = -polys[3, 1] / polys[3, 0]
+    if lo < r < hi:
+        roots[0] = r
+        n_r = 1
+    for d in range(2, -1, -1):
+        n = 4 - d + 1  # coefficients of this derivative
+        pts[0] = lo
+        for i in range(n_r):
+            pts[i + 1] = roots[i]
+        pts[n_r + 1] = hi
+        n_p = n_r + 2
+        n_new = 0
+        tol = 1e-12 * scale if d == 0 else 0.0
+        f_prev = _horner(polys[d], n, pts[0])
+        if f_prev == 0.0:
+            roots[n_new] = pts[0]
+            n_new += 1
+        for k in range(1, n_p):
+            f = _horner(polys[d], n, pts[k])
+            if f == 0.0 or (k < n_p - 1 and d == 0 and abs(f) <= tol):
+                if n_new == 0 or roots[n_new - 1] < pts[k]:
+                    roots[n_new] = pts[k]
+                    n_new += 1
+            elif f_prev != 0.0 and (f < 0.0) != (f_prev < 0.0):
+                roots[n_new] = _root_in(polys[d], n, pts[k - 1], pts[k], f_prev)
+                n_new += 1
+            f_prev = f
+        n_r = n_new
+    for i in range(n_r):
+        out[i] = roots[i]
+    return n_r
+
+
+@nb.njit(cache=True)
 def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
     """rel: (N, 2, 2) end points relative to p0; nrm: (N, 2) map unit normals; rho: (N,) map
     offsets relative to p0; w: (N,) weights; pcov: (N, 2, 2, 2) end-point covariances."""
@@ -136,22 +222,12 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
     k1 = 2.0 * (p1 - p2) * w2 - 2.0 * p3 * w1
     k0 = p3 * p3 - w2 * w2
     scale = max(abs(k4), abs(k3), abs(k2), abs(k1), abs(k0), 1e-300)
-    cands = np.empty(5)
+    cands = np.empty(9)
     n_c = 0
     if abs(k4) > 1e-12 * scale:
-        comp = np.zeros((4, 4), dtype=np.complex128)
-        comp[0, 0] = -k3 / k4
-        comp[0, 1] = -k2 / k4
-        comp[0, 2] = -k1 / k4
-        comp[0, 3] = -k0 / k4
-        comp[1, 0] = 1.0
-        comp[2, 1] = 1.0
-        comp[3, 2] = 1.0
-        roots = np.linalg.eigvals(comp)
-        for r in roots:
-            if abs(r.imag) < 1e-6 and abs(r.real) <= 1.0 + 1e-9:
-                cands[n_c] = math.asin(min(1.0, max(-1.0, r.real)))
-                n_c += 1
+        n_c = _quartic_roots_in(k3 / k4, k2 / k4, k1 / k4, k0 / k4, -1.0 - 1e-9, 1.0 + 1e-9, cands)
+        for ci in range(n_c):
+            cands[ci] = math.asin(min(1.0, max(-1.0, cands[ci])))
     # P isotropic (k4 = 0): the cost on the circle is 2 W^T Phi, minimised by Phi = -W / |W|
     if math.hypot(w1, w2) > 0.0:
         cands[n_c] = math.atan2(-w2, -w1)

@@ -76,6 +76,7 @@ class StepResult:
     reason: str = ""
     timings_s: dict[str, float] = field(default_factory=dict)
     explained: float = math.nan  # share of the scan's points the map explains at ``pose`` (the health)
+    from_points: bool = False  # the estimate came from the scan's points (too few vectors), not its vectors
 
     @property
     def n_scan_vectors(self) -> int:
@@ -842,8 +843,9 @@ def process_scan(
         t3 = time.perf_counter()
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
-            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health
-        )
+            scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health,
+            from_points,
+        )  # fmt: skip
 
     from_points = False
     if est is None and ep.point_fallback_pairs > 0 and len(vectors) <= ep.point_fallback_max_vectors:
@@ -1339,7 +1341,9 @@ class Localizer:
         ``tracking.lost_after_s`` while the health stayed under ``tracking.lost_min_health`` (and the
         explained share under ``tracking.lost_max_explained``)."""
         tp = self.params.tracking
-        accepted = res.status in _ACCEPTED
+        # a lost tracker is found again by its vectors: a fit of a few points at a wrong pose (a
+        # kidnapped robot's odometry) is easily good, and would stop or delay the search for the pose
+        accepted = res.status in _ACCEPTED and not (self.lost and res.from_points)
         if accepted or self._last_accept_t is None:
             self._last_accept_t = res.t
         if res.status is Status.OK:
