@@ -12,6 +12,7 @@ line covariance P_Theta of (theta, rho) (Haralick) and the end-point covariances
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba as nb
@@ -454,23 +455,66 @@ def _table_to_vectors(px, py, tab, k, range_sigma_m) -> ScanVectors:
     )
 
 
+@nb.njit(cache=True)
+def _extract(pts, max_gap, max_seed_var, max_pl, min_points, min_len, gap_ratio, range_var):
+    """:func:`extract_vectors` in one compiled call (the same steps as :func:`_as_xy`,
+    :func:`_sequential` and :func:`_table_to_vectors`; their per-call overhead was half the time)."""
+    n_in = pts.shape[0]
+    keep = 0
+    for i in range(n_in):
+        if math.isfinite(pts[i, 0]) and math.isfinite(pts[i, 1]):
+            keep += 1
+    px = np.empty(keep)
+    py = np.empty(keep)
+    m = 0
+    for i in range(n_in):
+        if math.isfinite(pts[i, 0]) and math.isfinite(pts[i, 1]):
+            px[m] = pts[i, 0]
+            py[m] = pts[i, 1]
+            m += 1
+    tab = np.empty((max(keep // 3, 1), _NCOL))
+    k = _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, tab, gap_ratio)
+    start_xy = np.empty((k, 2))
+    end_xy = np.empty((k, 2))
+    length = np.empty(k)
+    sigma = np.empty(k)
+    line_cov = np.empty((k, 2, 2))
+    start_cov = np.empty((k, 2, 2))
+    end_cov = np.empty((k, 2, 2))
+    _finish(px, py, tab, k, range_var, start_xy, end_xy, length, sigma, line_cov, start_cov, end_cov)
+    n_points = np.empty(k, np.int64)
+    theta = np.empty(k)
+    rho = np.empty(k)
+    first = np.empty(k, np.int64)
+    last = np.empty(k, np.int64)
+    for v in range(k):
+        n_points[v] = np.int64(tab[v, _N])
+        theta[v] = tab[v, _THETA]
+        rho[v] = tab[v, _RHO]
+        first[v] = np.int64(tab[v, _FIRST])
+        last[v] = np.int64(tab[v, _LAST])
+    return start_xy, end_xy, length, sigma, n_points, theta, rho, line_cov, start_cov, end_cov, first, last
+
+
 def extract_vectors(points_xy: np.ndarray, params: SegmentationParams | None = None) -> ScanVectors:
     """Sequential least-squares segmentation of scan points (N, 2) [m], in scan order."""
     p = params or SegmentationParams()
-    px, py = _as_xy(points_xy)
-    tab = np.empty((max(px.shape[0] // 3, 1), _NCOL))
-    k = _sequential(
-        px,
-        py,
+    pts = np.asarray(points_xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        from vecloc.errors import ScanError
+
+        raise ScanError(f"points_xy must have shape (N, 2), got {pts.shape}")
+    out = _extract(
+        pts,
         p.max_gap_m,
         p.max_seed_sigma_m**2,
         p.max_point_line_m,
         p.min_points,
         p.min_length_m,
-        tab,
         p.max_gap_ratio,
+        p.range_sigma_m**2,
     )
-    return _table_to_vectors(px, py, tab, k, p.range_sigma_m)
+    return ScanVectors.empty() if out[0].shape[0] == 0 else ScanVectors(*out)
 
 
 def split_and_merge(points_xy: np.ndarray, params: SegmentationParams | None = None) -> ScanVectors:
