@@ -170,3 +170,44 @@ def test_bad_shapes_raise():
     with pytest.raises(EstimationError, match="zero-length"):
         z = np.zeros((1, 2))
         estimate_pose((0, 0, 0), z, z + 1, np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.ones(1), z, z)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(-1.5, 1.5), min_size=4, max_size=4),
+    st.booleans(),
+)
+@example([0.3, 0.3, -0.7, 1.2], True)  # a double root inside
+@example([0.999999, -0.5, 0.2, 1.4], False)  # a root at the edge of the interval
+def test_the_quartic_real_roots_are_all_found(roots, double):
+    """The quartic's real roots in [-1, 1] (sin phi), found in real arithmetic, are those of the
+    polynomial: every root of a monic quartic with well separated real roots, and a double root."""
+    from vecloc.estimation import _quartic_roots_in
+
+    r = np.array(roots, float)
+    if double:
+        r[1] = r[0]
+    distinct = np.sort(r[1:] if double else r)
+    if np.min(np.diff(distinct)) < 1e-3:  # nearly repeated roots (a triple one): ill-conditioned
+        return
+    c = np.poly(r)
+    out = np.empty(8)
+    n = _quartic_roots_in(c[1], c[2], c[3], c[4], -1.0 - 1e-9, 1.0 + 1e-9, out)  # as the estimate asks
+    found = np.sort(out[:n])
+    want = np.unique(np.round(r[(r >= -1.0) & (r <= 1.0)], 12))
+    # every true root in the interval is found (a double root to the square root of rounding) ...
+    for x in want:
+        assert np.min(np.abs(found - x)) < (1e-6 if double else 1e-9), (x, found)
+    # ... and nothing else: each reported root is a root
+    for x in found:
+        assert np.min(np.abs(r - x)) < (1e-6 if double else 1e-9), (x, r)
+
+
+def test_the_quartic_without_real_roots_in_the_interval_has_none():
+    from vecloc.estimation import _quartic_roots_in
+
+    out = np.empty(8)
+    # (x^2 + 1)(x^2 + 4): no real roots; (x - 2)(x + 3)(x^2 + 1): real roots outside [-1, 1]
+    for r in ([1j, -1j, 2j, -2j], [2.0, -3.0, 1j, -1j]):
+        c = np.real(np.poly(r))
+        assert _quartic_roots_in(c[1], c[2], c[3], c[4], -1.0, 1.0, out) == 0
