@@ -297,10 +297,21 @@ def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True)
-def _heading_peak(s_dir, s_len, pose_theta, cand, m_dir, m_len, spread, kernel):
+def _heading_peak(s_start, s_end, pose_theta, cand, m_dir, m_len, spread, kernel):
     """The heading offset in [-spread, spread] [rad] on which the most scan-vector length agrees
     with candidate map directions (a kernel vote of every scan / map direction pair; vectors
     shorter than one kernel width of direction noise do not vote)."""
+    n_s = s_start.shape[0]
+    s_dir = np.empty((n_s, 2))
+    s_len = np.empty(n_s)
+    for i in range(n_s):
+        dx = s_end[i, 0] - s_start[i, 0]
+        dy = s_end[i, 1] - s_start[i, 1]
+        n = np.hypot(dx, dy)
+        s_len[i] = n
+        n = max(n, 1e-12)
+        s_dir[i, 0] = dx / n
+        s_dir[i, 1] = dy / n
     n_bins = 2 * math.ceil(spread / (kernel / 2.0)) + 1
     res = 2.0 * spread / (n_bins - 1)
     votes = np.zeros(n_bins)
@@ -356,10 +367,16 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
     step = mp.max_distance_m / r_far
     if spread <= step:
         return _ZERO_OFFSET, var_theta
-    s_dir = vectors.end_xy - vectors.start_xy
-    s_len = np.hypot(s_dir[:, 0], s_dir[:, 1])
-    s_dir = s_dir / np.maximum(s_len, 1e-12)[:, None]
-    peak = _heading_peak(s_dir, s_len, float(pose_pred[2]), cand, mm.unit_directions, mm.lengths_m, spread, step / 2.0)
+    peak = _heading_peak(
+        vectors.start_xy,
+        vectors.end_xy,
+        float(pose_pred[2]),
+        cand,
+        mm.unit_directions,
+        mm.lengths_m,
+        spread,
+        step / 2.0,
+    )
     left = (step / 2.0) ** 2 / k**2
     if abs(peak) < step / 2.0:
         return _ZERO_OFFSET, left
