@@ -51,6 +51,12 @@ _PLOT_S = 0.5  # plots and trajectories at most this often [s]
 _REFRESH_S = 0.1  # panels refresh from the state at most this often [s]
 
 
+def _looks_down(cam) -> bool:
+    """The camera looks (about) straight down, as the top-down view places it a hair south of its target."""
+    d = np.asarray(cam.look_at, float) - np.asarray(cam.position, float)
+    return bool(d[2] < 0 and np.hypot(d[0], d[1]) <= 0.05 * abs(d[2]))
+
+
 class Dashboard(DashboardSources):
     """The running dashboard; :meth:`start` opens the default source, :meth:`stop` ends everything."""
 
@@ -314,15 +320,20 @@ class Dashboard(DashboardSources):
                 self.state.rerun_gate.set()
 
         # the browser applies its initial camera when it has the scene: place it again after that,
-        # on its first camera report (a loaded machine can take longer than the timer)
-        first = {"done": False}
+        # and whenever it reports a tilted camera in the top-down view, where the browser's controls
+        # cannot tilt it: a loaded machine applied the browser's own initial camera after the timer,
+        # and the rotation the 2D view locks would have kept that view tilted
+        last = {"t": -1.0}
 
         @client.camera.on_update
-        def _first_report(_cam) -> None:
-            if first["done"]:
+        def _keep_top_down(cam) -> None:
+            if self.state.view_3d or _looks_down(cam):
                 return
-            first["done"] = True
-            threading.Thread(target=again, daemon=True).start()
+            now = time.monotonic()
+            if now - last["t"] < 0.5:
+                return
+            last["t"] = now
+            threading.Thread(target=self._guard("Camera")(place), daemon=True).start()
 
         threading.Timer(0.8, again).start()
 
