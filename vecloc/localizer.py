@@ -839,6 +839,8 @@ def process_scan(
                     score = -1.0
         if best is None or score > best[0]:
             best = (score, m_h, est_h)
+        if score >= 1.0 - params.tracking.explain_tolerance:
+            break  # a turned hypothesis would have to explain more than the whole scan to win
     assert best is not None
     _, matches, est = best
     t2 = time.perf_counter()
@@ -1130,6 +1132,7 @@ class Localizer:
         w = _weights(vectors, ep.min_sigma_m)
         max_angle, var_theta, _ = _gates(q_cv, mp)
         offsets, var_left = _heading_offsets(vectors, var_theta, mp, pose_cv, segs, cand)
+        total = int(vectors.n_points.sum())
         best: tuple[int, PoseEstimate] | None = None
         for dth in offsets:
             pose_h = pose_cv + np.array([0.0, 0.0, dth])
@@ -1139,6 +1142,8 @@ class Localizer:
             score = int(vectors.n_points[m_h.scan_index].sum())
             if best is None or score > best[0]:
                 best = (score, est_h)
+            if score >= total:
+                break  # every vector matched: no other heading can match more of them
         if best is None:
             return self._along_between_scans(points, pose_cv, q_cv, last_scan, open_=True)
         est = best[1]
