@@ -60,9 +60,10 @@ def _horner(c, n, x):
 
 
 @nb.njit(cache=True)
-def _root_in(c, n, a, b, fa):
-    """The root of a polynomial monotone on [a, b] whose values at a and b differ in sign
-    (safeguarded Newton: a step that leaves the bracket is a bisection)."""
+def _root_in(c, dc, n, a, b, fa):
+    """The root of a polynomial ``c`` (``n`` coefficients; ``dc``: its derivative's) monotone on
+    [a, b], whose values at a and b differ in sign (safeguarded Newton: a step that leaves the
+    bracket is a bisection)."""
     x = 0.5 * (a + b)
     for _ in range(100):
         f = _horner(c, n, x)
@@ -72,9 +73,7 @@ def _root_in(c, n, a, b, fa):
             a, fa = x, f
         else:
             b = x
-        df = c[0] * (n - 1)
-        for i in range(1, n - 1):
-            df = df * x + c[i] * (n - 1 - i)
+        df = _horner(dc, n - 1, x)
         nx = x - f / df if df != 0.0 else 0.5 * (a + b)
         if not (a < nx < b):
             nx = 0.5 * (a + b)
@@ -86,10 +85,10 @@ def _root_in(c, n, a, b, fa):
 
 @nb.njit(cache=True)
 def _quartic_roots_in(c3, c2, c1, c0, lo, hi, out):
-    """The real roots in [lo, hi] of x^4 + c3 x^3 + c2 x^2 + c1 x + c0, into ``out``; returns
-    their count (``out`` holds at least 8). Real arithmetic only: each derivative's roots split [lo, hi] into stretches where
-    the next polynomial up is monotone, and a stretch whose ends differ in sign holds one root,
-    found by safeguarded Newton. A double root (the polynomial touches zero at a root of its
+    """The real roots in [lo, hi] of x^4 + c3 x^3 + c2 x^2 + c1 x + c0, into ``out`` (at least 8
+    long); returns their count. Real arithmetic only: each derivative's roots split [lo, hi] into
+    stretches where the next polynomial up is monotone, and a stretch whose ends differ in sign
+    holds one root, found by safeguarded Newton. A double root (the polynomial touches zero at a root of its
     derivative) is kept when the value there is within rounding of zero. Replaces the companion
     matrix's eigenvalues (LAPACK on a 4 x 4 complex matrix), which cost about ten times more."""
     polys = np.zeros((4, 5))  # row d: the d-th derivative, highest power first
@@ -127,7 +126,7 @@ def _quartic_roots_in(c3, c2, c1, c0, lo, hi, out):
                     roots[n_new] = pts[k]
                     n_new += 1
             elif f_prev != 0.0 and (f < 0.0) != (f_prev < 0.0):
-                roots[n_new] = _root_in(polys[d], n, pts[k - 1], pts[k], f_prev)
+                roots[n_new] = _root_in(polys[d], polys[d + 1], n, pts[k - 1], pts[k], f_prev)
                 n_new += 1
             f_prev = f
         n_r = n_new

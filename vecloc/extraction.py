@@ -415,65 +415,37 @@ def _finish(px, py, tab, k, range_var, start_xy, end_xy, length, sigma, line_cov
                 end_cov[v, 1, 1] = p11
 
 
-def _as_xy(points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _checked(points_xy: np.ndarray) -> np.ndarray:
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         from vecloc.errors import ScanError
 
         raise ScanError(f"points_xy must have shape (N, 2), got {pts.shape}")
-    # non-finite points are no-returns: drop them (the gap test then sees the real spacing)
-    if not np.isfinite(pts).all():
-        pts = pts[np.isfinite(pts).all(axis=1)]
-    return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-
-
-def _table_to_vectors(px, py, tab, k, range_sigma_m) -> ScanVectors:
-    if k == 0:
-        return ScanVectors.empty()
-    start_xy = np.empty((k, 2))
-    end_xy = np.empty((k, 2))
-    length = np.empty(k)
-    sigma = np.empty(k)
-    line_cov = np.empty((k, 2, 2))
-    start_cov = np.empty((k, 2, 2))
-    end_cov = np.empty((k, 2, 2))
-    _finish(px, py, tab, k, range_sigma_m**2, start_xy, end_xy, length, sigma, line_cov, start_cov, end_cov)
-    t = tab[:k]
-    return ScanVectors(
-        start_xy,
-        end_xy,
-        length,
-        sigma,
-        t[:, _N].astype(np.int64),
-        t[:, _THETA].copy(),
-        t[:, _RHO].copy(),
-        line_cov,
-        start_cov,
-        end_cov,
-        t[:, _FIRST].astype(np.int64),
-        t[:, _LAST].astype(np.int64),
-    )
+    return pts
 
 
 @nb.njit(cache=True)
-def _extract(pts, max_gap, max_seed_var, max_pl, min_points, min_len, gap_ratio, range_var):
-    """:func:`extract_vectors` in one compiled call (the same steps as :func:`_as_xy`,
-    :func:`_sequential` and :func:`_table_to_vectors`; their per-call overhead was half the time)."""
-    n_in = pts.shape[0]
+def _finite_xy(pts):
+    """The x and y of the finite points (N, 2): non-finite points are no-returns, dropped (the gap
+    test then sees the real spacing)."""
     keep = 0
-    for i in range(n_in):
+    for i in range(pts.shape[0]):
         if math.isfinite(pts[i, 0]) and math.isfinite(pts[i, 1]):
             keep += 1
     px = np.empty(keep)
     py = np.empty(keep)
     m = 0
-    for i in range(n_in):
+    for i in range(pts.shape[0]):
         if math.isfinite(pts[i, 0]) and math.isfinite(pts[i, 1]):
             px[m] = pts[i, 0]
             py[m] = pts[i, 1]
             m += 1
-    tab = np.empty((max(keep // 3, 1), _NCOL))
-    k = _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, tab, gap_ratio)
+    return px, py
+
+
+@nb.njit(cache=True)
+def _vectors(px, py, tab, k, range_var):
+    """The fields of :class:`ScanVectors`, in order, from the first ``k`` rows of the table."""
     start_xy = np.empty((k, 2))
     end_xy = np.empty((k, 2))
     length = np.empty(k)
@@ -496,16 +468,24 @@ def _extract(pts, max_gap, max_seed_var, max_pl, min_points, min_len, gap_ratio,
     return start_xy, end_xy, length, sigma, n_points, theta, rho, line_cov, start_cov, end_cov, first, last
 
 
+def _to_scan_vectors(fields) -> ScanVectors:
+    return ScanVectors.empty() if fields[0].shape[0] == 0 else ScanVectors(*fields)
+
+
+@nb.njit(cache=True)
+def _extract(pts, max_gap, max_seed_var, max_pl, min_points, min_len, gap_ratio, range_var):
+    """:func:`extract_vectors` in one compiled call: the per-call overhead of its steps was half the time."""
+    px, py = _finite_xy(pts)
+    tab = np.empty((max(px.shape[0] // 3, 1), _NCOL))
+    k = _sequential(px, py, max_gap, max_seed_var, max_pl, min_points, min_len, tab, gap_ratio)
+    return _vectors(px, py, tab, k, range_var)
+
+
 def extract_vectors(points_xy: np.ndarray, params: SegmentationParams | None = None) -> ScanVectors:
     """Sequential least-squares segmentation of scan points (N, 2) [m], in scan order."""
     p = params or SegmentationParams()
-    pts = np.asarray(points_xy, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        from vecloc.errors import ScanError
-
-        raise ScanError(f"points_xy must have shape (N, 2), got {pts.shape}")
-    out = _extract(
-        pts,
+    fields = _extract(
+        _checked(points_xy),
         p.max_gap_m,
         p.max_seed_sigma_m**2,
         p.max_point_line_m,
@@ -514,13 +494,13 @@ def extract_vectors(points_xy: np.ndarray, params: SegmentationParams | None = N
         p.max_gap_ratio,
         p.range_sigma_m**2,
     )
-    return ScanVectors.empty() if out[0].shape[0] == 0 else ScanVectors(*out)
+    return _to_scan_vectors(fields)
 
 
 def split_and_merge(points_xy: np.ndarray, params: SegmentationParams | None = None) -> ScanVectors:
     """Split-and-merge segmentation (the paper's comparison method), same output as :func:`extract_vectors`."""
     p = params or SegmentationParams()
-    px, py = _as_xy(points_xy)
+    px, py = _finite_xy(_checked(points_xy))
     tab = np.empty((max(px.shape[0], 1), _NCOL))
     k = _split_merge(
         px,
@@ -533,7 +513,7 @@ def split_and_merge(points_xy: np.ndarray, params: SegmentationParams | None = N
         tab,
         p.max_gap_ratio,
     )
-    return _table_to_vectors(px, py, tab, k, p.range_sigma_m)
+    return _to_scan_vectors(_vectors(px, py, tab, k, p.range_sigma_m**2))
 
 
 def fit_line(points_xy: np.ndarray) -> tuple[float, float, float]:
