@@ -263,7 +263,8 @@ def test_scan_to_scan_motion_along_a_corridor_from_a_door_recess():
 
     def shift_of(start, end, moved, predicted):
         first = _cast(start, end, 0.0)  # the last scan, taken at the origin
-        last = _LastScan(_scan_surfaces(first, sp), np.zeros(3), (-math.pi / 2, math.pi / 2), 8.0)
+        last = _LastScan(first, np.zeros(3), sp)
+        assert np.array_equal(last.surfaces, _scan_surfaces(first, sp))
         now = _cast(start, end, moved)  # taken at ``moved``, placed at ``predicted``
         now = now[_densely_sampled(now, sp)] + [predicted, 0.0]
         return _along_shift(now[_in_view(now, last, gate + radius)], last.surfaces, u, gate, radius, 6)

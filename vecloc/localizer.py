@@ -633,14 +633,31 @@ def _densely_sampled(points: np.ndarray, sp) -> np.ndarray:
     return ok
 
 
-@dataclass(frozen=True, eq=False)
 class _LastScan:
-    """What scan-to-scan matching keeps of the last scan: its surfaces (map frame) and its view."""
+    """What scan-to-scan matching keeps of the last scan: its surfaces (map frame) and its view.
 
-    surfaces: np.ndarray  # (M, 4) segments x0, y0, x1, y1, :func:`_scan_surfaces`
-    pose: np.ndarray  # (3,) where it was taken
-    bearing_rad: tuple[float, float]  # the bearings of its first and last valid points (robot frame)
-    reach_m: float  # its largest range
+    Computed when first read: most scans fix their motion from their vectors and never look."""
+
+    def __init__(self, points: np.ndarray, pose: np.ndarray, sp) -> None:
+        self._points = points  # (K, 2) robot frame, ordered, at least 2
+        self.pose = pose  # (3,) where it was taken
+        self._sp = sp
+
+    @functools.cached_property
+    def surfaces(self) -> np.ndarray:
+        """(M, 4) segments x0, y0, x1, y1, :func:`_scan_surfaces`."""
+        return _scan_surfaces(self._points, self._sp, self.pose)
+
+    @functools.cached_property
+    def bearing_rad(self) -> tuple[float, float]:
+        """The bearings of its first and last valid points (robot frame)."""
+        bearing = np.arctan2(self._points[:, 1], self._points[:, 0])
+        return (float(bearing.min()), float(bearing.max()))
+
+    @functools.cached_property
+    def reach_m(self) -> float:
+        """Its largest range."""
+        return math.sqrt(_max_range2(np.ascontiguousarray(self._points, np.float64)))
 
 
 def _in_view(p_map: np.ndarray, last: _LastScan, margin_m: float) -> np.ndarray:
@@ -1192,13 +1209,7 @@ class Localizer:
         if not np.isfinite(pose).all() or points.shape[0] < 2:
             self._last_scan = None
             return
-        bearing = np.arctan2(points[:, 1], points[:, 0])
-        self._last_scan = _LastScan(
-            _scan_surfaces(points, self.params.segmentation, pose),
-            np.asarray(pose, np.float64).copy(),
-            (float(bearing.min()), float(bearing.max())),
-            math.sqrt(_max_range2(np.ascontiguousarray(points, np.float64))),
-        )
+        self._last_scan = _LastScan(points, np.asarray(pose, np.float64).copy(), self.params.segmentation)
 
     def _update_laser_odometry(self, res: StepResult) -> None:
         """With odometry, once the map has corrected no scan for ``motion.scan_match_after_s``: the
