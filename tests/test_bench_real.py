@@ -117,6 +117,38 @@ def test_missing_or_incomplete_data_is_a_log_error(data_dir, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_restarted_runs_without_odometry_each_start_from_the_keyframe_truth(data_dir):
+    from vecloc.vmap import load_map
+
+    scans, _ = read_scans(data_dir.dir / "carmen" / "room.clf")
+    vm = load_map(data_dir.dir / "real" / "room" / "map.json")
+    truth = read_trajectory(data_dir.dir / "real" / "room" / "keyframes.csv")
+    rr = real.restarted_runs(vm, scans, truth, every_s=3.0, length_s=4.0)
+    # starts at 50, 53, 56 and 59 s of a log from 50 to 61.9 s (a run needs half its length left)
+    assert rr["runs"] == 4 and [r["start_s"] for r in rr["rows"]] == pytest.approx([50.0, 53.0, 56.0, 59.0])
+    assert rr["keyframes"] == sum(r["keyframes"] for r in rr["rows"])
+    # each run is scored on the keyframes after its start and within its length (every 0.6 s)
+    assert [r["keyframes"] for r in rr["rows"]] == [6, 6, 6, 4]
+    assert rr["lost"] == 0 and rr["runs_never_lost"] == 4 and rr["first_lost_after_s_median"] is None
+    assert rr["mean_error_m"] < 0.02 and rr["median_error_m"] <= rr["mean_error_m"] * 2
+    # started 1 m off the truth (a truth shifted by 1 m), every run is lost at its first keyframes
+    off = Trajectory(truth.t_s, truth.poses + np.array([1.0, 0.0, 0.0]))
+    bad = real.restarted_runs(vm, scans, off, every_s=3.0, length_s=4.0)
+    assert bad["runs_never_lost"] == 0 and bad["lost_share"] == pytest.approx(bad["lost"] / bad["keyframes"])
+    assert all(1 <= r["lost"] <= r["keyframes"] and r["first_lost_after_s"] >= 0.6 - 1e-9 for r in bad["rows"])
+    assert bad["rows"][0]["first_lost_after_s"] == pytest.approx(0.6) and bad["mean_error_m"] > 0.3
+
+
+def test_bench_reports_the_restarted_runs_when_asked(data_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert real.main(_ns(out, data_dir.dir, no_odometry=True, restarts=True)) == 0
+    rr = json.loads((out / "results.json").read_text())["sets"]["room"]["restarts_no_odometry"]
+    # one run from the first keyframe: the log is 12 s, shorter than the runs' 120 s
+    assert rr["runs"] == 1 and rr["keyframes"] == data_dir.n_kf - 1 and rr["lost"] == 0
+    assert "## Restarted runs without odometry" in (out / "report.md").read_text()
+    assert "room restarted runs without odometry: 1 runs of 120 s" in capsys.readouterr().out
+
+
 def test_struggle_windows_name_errors_and_long_lost_stretches():
     t = np.arange(0.0, 30.0, 0.5)  # 60 scans
     status = np.array(["ok"] * 60, dtype="<U16")

@@ -52,6 +52,10 @@ STRUGGLE_STATUS_S = 2.0
 #: struggle windows closer than this are joined [s]
 STRUGGLE_GAP_S = 2.0
 LOST_M = 0.5
+#: restarted runs without odometry (``--restarts``): one from the keyframe truth every this much log time [s] ...
+RESTART_EVERY_S = 50.0
+#: ... each this long [s]
+RESTART_LENGTH_S = 120.0
 #: relations are also summarised apart below and above this duration [s]
 RELATION_SPLIT_S = 10.0
 
@@ -147,6 +151,86 @@ def run_tracker(
     return Trajectory(t, poses, cov, np.asarray(status, dtype=str), source=label), times
 
 
+def restarted_runs(
+    vector_map,
+    scans,
+    truth: Trajectory,
+    *,
+    every_s: float = RESTART_EVERY_S,
+    length_s: float = RESTART_LENGTH_S,
+    lost_m: float = LOST_M,
+    label: str = "",
+) -> dict:
+    """The localizer without odometry started afresh from the keyframe truth every ``every_s`` of log
+    time, each run ``length_s`` long: how often and how soon tracking from the scans alone is lost.
+
+    One run over a whole log is a poor judge of tracking without odometry: after its first loss,
+    what follows hangs on where a relocalization happened to land, and a small change early on moves
+    every later figure. Many short runs from known poses are each a fresh trial. Returns the totals
+    (keyframes, mean and median error, lost keyframes and their share, runs never lost, the median
+    time to the first lost keyframe over the runs that were lost) and one row per run."""
+    from vecloc.localizer import Localizer
+    from vecloc.progress import progress
+
+    bare = [dataclasses.replace(s, odom_pose=None) for s in scans]
+    t_scan = np.array([s.t for s in bare])
+    kt, kp = np.asarray(truth.t_s), np.asarray(truth.poses)
+    if not len(bare) or not len(kt):
+        raise EstimationError("restarted runs need scans and keyframes")
+    # a run needs half its length of log left (a log shorter than that gets one run)
+    starts = np.arange(t_scan[0], max(t_scan[-1] - 0.5 * length_s, t_scan[0] + 1e-9), every_s)
+    rows, errors = [], []
+    for t_a in progress(starts, label=label):
+        j = int(np.searchsorted(kt, t_a))
+        if j >= len(kt) or kt[j] > t_a + every_s:
+            continue  # no keyframe to start from before the next start (the robot stood, or the log ends)
+        k0 = int(np.argmin(np.abs(t_scan - kt[j])))
+        loc = Localizer(vector_map, None, init_pose=kp[j])
+        t_end = t_scan[k0] + length_s
+        t, poses = [], []
+        for scan in bare[k0:]:
+            if scan.t > t_end:
+                break
+            r = loc.step(scan)
+            t.append(r.t)
+            poses.append(r.pose)
+        t_arr, p_arr = np.asarray(t), np.asarray(poses)
+        m = (kt > kt[j]) & (kt <= t_arr[-1])
+        if not m.any():
+            continue
+        idx = np.clip(np.searchsorted(t_arr, kt[m]), 0, len(t_arr) - 1)
+        err = np.hypot(*(p_arr[idx, :2] - kp[m, :2]).T)
+        err[~np.isfinite(err)] = np.inf
+        bad = np.flatnonzero(err > lost_m)
+        rows.append(
+            {
+                "start_s": float(kt[j]),
+                "keyframes": int(m.sum()),
+                "mean_error_m": float(np.mean(err)),
+                "lost": int(bad.size),
+                "first_lost_after_s": float(kt[m][bad[0]] - kt[j]) if bad.size else None,
+            }
+        )
+        errors.append(err)
+    if not rows:
+        raise EstimationError("no restarted run had a keyframe to be scored on")
+    e = np.concatenate(errors)
+    first = [r["first_lost_after_s"] for r in rows if r["first_lost_after_s"] is not None]
+    return {
+        "every_s": every_s,
+        "length_s": length_s,
+        "runs": len(rows),
+        "keyframes": int(e.size),
+        "mean_error_m": float(np.mean(e)),
+        "median_error_m": float(np.median(e)),
+        "lost": int((e > lost_m).sum()),
+        "lost_share": float(np.mean(e > lost_m)),
+        "runs_never_lost": sum(r["lost"] == 0 for r in rows),
+        "first_lost_after_s_median": float(np.median(first)) if first else None,
+        "rows": rows,
+    }
+
+
 def finite_rows(traj: Trajectory) -> tuple[Trajectory, int]:
     """``traj`` without the rows whose time or pose is not finite (a diverged run), and how many were dropped."""
     ok = np.isfinite(traj.t_s) & np.isfinite(traj.poses).all(axis=1)
@@ -220,7 +304,7 @@ def _score(traj: Trajectory, rel, truth: Trajectory, align: str) -> Evaluation:
     )
 
 
-def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]:
+def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log, restarts: bool = False) -> tuple[dict, dict]:
     from vecloc.logs import read_scans
     from vecloc.vmap import load_map
 
@@ -275,6 +359,12 @@ def _run_set(ref: ReferenceSet, runs: tuple[str, ...], log) -> tuple[dict, dict]
         runs_out[run] = s
         keep[run] = (traj, ev)
         log(f"{ref.name} {run} done in {s['wall_time_s']:.1f} s")
+    if restarts:
+        t_start = time.perf_counter()
+        rr = restarted_runs(vm, scans, truth, label=f"{ref.name} restarted runs without odometry")
+        rr["wall_time_s"] = time.perf_counter() - t_start
+        info["restarts_no_odometry"] = rr
+        log(f"{ref.name} restarted runs done in {rr['wall_time_s']:.1f} s")
     return info, keep
 
 
@@ -291,6 +381,16 @@ def _one_line(s: dict) -> str:
     if "time_per_step" in s:
         text += f" ({_f(s['time_per_step']['median_ms'], 3)} ms the whole step)"
     return text
+
+
+def _restarts_line(rr: dict) -> str:
+    first = rr["first_lost_after_s_median"]
+    return (
+        f"{rr['runs']} runs of {rr['length_s']:g} s (one every {rr['every_s']:g} s): {rr['runs_never_lost']} never "
+        f"lost; keyframes lost {rr['lost']}/{rr['keyframes']} ({_pct(rr['lost_share'])}), mean error "
+        f"{_f(rr['mean_error_m'], 3)} m, median {_f(rr['median_error_m'], 3)} m"
+        + (f"; first loss after {first:.0f} s (median over the runs lost)" if first is not None else "")
+    )
 
 
 def _f(v, d: int = 3) -> str:
@@ -443,6 +543,29 @@ def _report(res: dict) -> str:
             "",
             "Non-finite poses (dropped before scoring; their keyframes count as unmatched): " + "; ".join(dropped),
         ]
+    with_restarts = [
+        (name, info["restarts_no_odometry"]) for name, info in res["sets"].items() if "restarts_no_odometry" in info
+    ]
+    if with_restarts:
+        lines += [
+            "",
+            "## Restarted runs without odometry",
+            "",
+            "The localizer without odometry started afresh from the keyframe truth every "
+            f"{with_restarts[0][1]['every_s']:g} s of log time, each run {with_restarts[0][1]['length_s']:g} s long "
+            "(`--restarts`): one run over the whole log hangs, after its first loss, on where a relocalization "
+            "happened to land; these are each a fresh trial.",
+            "",
+            "| set | runs | never lost | keyframes | lost | mean [m] | median [m] | first loss after [s] (median) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, rr in with_restarts:
+            first = rr["first_lost_after_s_median"]
+            lines.append(
+                f"| {name} | {rr['runs']} | {rr['runs_never_lost']} | {rr['keyframes']} | {rr['lost']} "
+                f"({_pct(rr['lost_share'])}) | {_f(rr['mean_error_m'], 3)} | {_f(rr['median_error_m'], 3)} "
+                f"| {_f(first, 0) if first is not None else '-'} |"
+            )
     lines += ["", "## Where it struggles", ""]
     lines.append(
         f"Windows where keyframes are off by more than {STRUGGLE_ERROR_M} m, or the status stays "
@@ -485,7 +608,8 @@ def _report(res: dict) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """Run the bench; ``args.out``, ``args.data`` (default ``../shared/data`` from the working folder),
-    ``args.no_odometry`` (only the odometry-free runs and the raw-odometry floor), ``args.sets``, ``args.force``."""
+    ``args.no_odometry`` (only the odometry-free runs and the raw-odometry floor), ``args.restarts`` (also
+    :func:`restarted_runs`), ``args.sets``, ``args.force``."""
     t_start = time.perf_counter()
     data = Path(args.data) if getattr(args, "data", None) else Path.cwd() / ".." / "shared" / "data"
     if not data.is_dir():
@@ -515,7 +639,7 @@ def main(args: argparse.Namespace) -> int:
         results: dict = {}
         figs: dict = {}
         for ref in sets:
-            info, keep = _run_set(ref, runs, log)
+            info, keep = _run_set(ref, runs, log, bool(getattr(args, "restarts", False)))
             results[ref.name] = info
             figs |= _figures(ref.name, keep, info["t0_s"])
     finally:
@@ -541,5 +665,7 @@ def main(args: argparse.Namespace) -> int:
     for name, info in results.items():
         for run, s in info["runs"].items():
             print(f"{name} {run}: {_one_line(s)}")
+        if "restarts_no_odometry" in info:
+            print(f"{name} restarted runs without odometry: {_restarts_line(info['restarts_no_odometry'])}")
     log(f"wrote {out / 'results.json'}, {out / 'report.md'} and {len(written)} figures in {res['wall_time_s']:.0f} s")
     return 0

@@ -30,6 +30,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="only the runs with the odometry removed (and the raw-odometry floor)",
     )
+    real.add_argument(
+        "--restarts",
+        action="store_true",
+        help="also runs without odometry restarted from the keyframe truth every 50 s, 120 s each",
+    )
     real.add_argument("--sets", nargs="+", default=None, help="only these reference sets (names in DATA/real/)")
     real.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
     real.set_defaults(func=_real)
