@@ -1101,7 +1101,7 @@ class Localizer:
         self.params = params
 
     def _predict_constant_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """No odometry: keep the body-frame velocity of the last two estimates for ``t - t_last``.
+        """No odometry: keep the body-frame velocity of the last scans (see :meth:`step`) for ``t - t_last``.
 
         Returns the pose, the propagated covariance of the last pose, and the motion's own noise.
         """
@@ -1309,8 +1309,13 @@ class Localizer:
         self._update_laser_odometry(res)
         jumped, self._jumped = self._jumped, False
         if scan.odom_pose is None and not jumped and prev_pose is not None and prev_t is not None and scan.t > prev_t:
-            if np.isfinite(res.pose).all() and np.isfinite(prev_pose).all():
-                inc = se2_log(relative(prev_pose, res.pose))
+            # the velocity is the motion between the two estimates when the map fixed this one in
+            # every direction; otherwise the motion the scans measured (the prediction): a singular
+            # correction (across parallel walls only) moves the estimate sideways, not the robot, and
+            # a run of them along a wall the map has a little off would become a drift
+            src = res.pose if res.status is Status.OK else pose_pred
+            if np.isfinite(src).all() and np.isfinite(prev_pose).all():
+                inc = se2_log(relative(prev_pose, src))
                 self._twists.append(float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t))
         if self._odom_now is not None:
             self._last_odom = self._odom_now
