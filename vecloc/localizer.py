@@ -1150,7 +1150,7 @@ class Localizer:
         max_angle, var_theta, _ = _gates(q_cv, mp)
         offsets, var_left = _heading_offsets(vectors, var_theta, mp, pose_cv, segs, cand)
         total = int(vectors.n_points.sum())
-        best: tuple[int, PoseEstimate] | None = None
+        best: tuple[int, PoseEstimate, int] | None = None  # (matched points, estimate, pairs)
         for dth in offsets:
             pose_h = pose_cv + np.array([0.0, 0.0, dth])
             m_h, est_h = _associate(vectors, w, pose_h, segs, cand, max_angle, q_cv, var_left, mp, ep_s)
@@ -1158,13 +1158,19 @@ class Localizer:
                 continue
             score = int(vectors.n_points[m_h.scan_index].sum())
             if best is None or score > best[0]:
-                best = (score, est_h)
+                best = (score, est_h, len(m_h))
             if score >= total:
                 break  # every vector matched: no other heading can match more of them
         if best is None:
             return self._along_between_scans(points, pose_cv, q_cv, last_scan, open_=True)
         est = best[1]
         mo = self.params.motion
+        if ref is not None and est.singular and best[2] <= ep.min_matches:
+            # laser odometry (the wheels' odometry is the prior): a fix from parallel vectors only
+            # needs more than the fewest pairs. Two scans' few parallel vectors pair easily with the
+            # wrong one, and the fix then turns the heading: on ACES, 2 pairs 10.7 deg off the
+            # odometry in a stretch the map lacks, half of that taken
+            return self._along_between_scans(points, pose_cv, q_cv, last_scan, open_=True)
         floor = np.diag([mo.scan_match_sigma_xy_m**2] * 2 + [mo.scan_match_sigma_theta_rad**2])
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
