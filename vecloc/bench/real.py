@@ -33,7 +33,15 @@ import numpy as np
 from vecloc.atomic import AtomicFile
 from vecloc.bench.machine import commit, machine_info, pin_one_core
 from vecloc.errors import EstimationError, LogError, OutputError
-from vecloc.evaluation import AbsoluteErrors, Evaluation, bad_windows, evaluate, json_clean, merge_windows
+from vecloc.evaluation import (
+    AbsoluteErrors,
+    Evaluation,
+    absolute_errors,
+    bad_windows,
+    evaluate,
+    json_clean,
+    merge_windows,
+)
 from vecloc.io.trajectory import Trajectory, odometry_trajectory, read_relations, read_trajectory
 
 __all__ = ["KNOWN_SETS", "ReferenceSet", "find_reference_sets", "finite_rows", "main", "run_tracker", "struggles"]
@@ -198,9 +206,13 @@ def restarted_runs(
         m = (kt > kt[j]) & (kt <= t_arr[-1])
         if not m.any():
             continue
-        idx = np.clip(np.searchsorted(t_arr, kt[m]), 0, len(t_arr) - 1)
-        err = np.hypot(*(p_arr[idx, :2] - kp[m, :2]).T)
-        err[~np.isfinite(err)] = np.inf
+        # the bench's own pairing of keyframes and estimates; a keyframe whose estimate diverged
+        # (non-finite) counts as lost
+        ok = np.isfinite(p_arr).all(axis=1)
+        err = np.full(int(m.sum()), np.inf)
+        if ok.any():
+            ab = absolute_errors(t_arr[ok], p_arr[ok], kt[m], kp[m], lost_m=lost_m)
+            err[np.isin(kt[m], ab.t_s)] = ab.position_error_m
         bad = np.flatnonzero(err > lost_m)
         rows.append(
             {
