@@ -37,7 +37,8 @@ class _Run:
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.trials: list[tuple[int, list[float], dict]] = []  # (number, values, params) in the order told
+        # (number, values, params, passes the guards: no worse than the defaults) in the order told
+        self.trials: list[tuple[int, list[float], dict, bool]] = []
         self.serial = 0
         self.state = "idle"  # idle, loading, running, stopping, done, failed
         self.message = ""
@@ -178,7 +179,7 @@ class TunePanel:
         def on_trial(frozen, stats) -> None:
             with run.lock:
                 if frozen.values is not None:
-                    run.trials.append((frozen.number, list(frozen.values), dict(frozen.params)))
+                    run.trials.append((frozen.number, list(frozen.values), dict(frozen.params), _passes(frozen)))
                 run.state = "running"
                 run.serial += 1
 
@@ -189,7 +190,7 @@ class TunePanel:
 
             with run.lock:
                 for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
-                    run.trials.append((t.number, list(t.values), dict(t.params)))
+                    run.trials.append((t.number, list(t.values), dict(t.params), _passes(t)))
                 run.done_before = done_count(study)[0]
                 run.state = "running"
                 run.serial += 1
@@ -224,7 +225,7 @@ class TunePanel:
             raise VeclocError("no trial is complete yet")
         if pick.startswith("trial "):
             number = int(pick.split()[1])
-            for n, _, params in trials:
+            for n, _, params, _ in trials:
                 if n == number:
                     return params
             raise VeclocError(f"trial {number} is not in the study")
@@ -235,7 +236,7 @@ class TunePanel:
             def __init__(self, n, v, p):
                 self.number, self.values, self.params = n, v, p
 
-        pool = [_T(*t) for t in trials]
+        pool = [_T(*t[:3]) for t in trials if t[3]] or [_T(*t[:3]) for t in trials]
         sign = [1.0 if o.direction == "minimize" else -1.0 for o in run.objectives]
         front = _pareto(pool, sign)
         best = min(front, key=lambda t: (*(s * v for s, v in zip(sign, t.values)), t.number))
@@ -279,7 +280,7 @@ class TunePanel:
                 def __init__(self, n, vals):
                     self.number, self.values = n, vals
 
-            front = sorted(_pareto([_T(t[0], t[1]) for t in order], sign), key=lambda t: t.values[0])
+            front = sorted(_pareto([_T(t[0], t[1]) for t in order if t[3]], sign), key=lambda t: t.values[0])
             xs = np.array([t[1][0] for t in order])
             ys = np.array([t[1][1] for t in order])
             k = np.argsort(xs, kind="stable")
@@ -308,13 +309,19 @@ class TunePanel:
             lines.append(f"time left about {int(left // 60)} min {int(left % 60)} s")
         if trials:
             sign = 1.0 if run.objectives[0].direction == "minimize" else -1.0
-            n, vals, _ = min(trials, key=lambda t: sign * t[1][0])
+            passing = [t for t in trials if t[3]] or trials
+            n, vals, _, _ = min(passing, key=lambda t: sign * t[1][0])
             o = run.objectives[0]
-            lines.append(f"best {o.name}: {vals[0]:.4g} {o.unit} (trial {n})")
+            lines.append(f"best {o.name} (passing the guards): {vals[0]:.4g} {o.unit} (trial {n})")
         if result and result.get("best"):
             b = result["best"]
             lines.append(f"chosen: trial {b['number']}" + (" (the defaults)" if b.get("is_defaults") else ""))
         return "  \n".join(lines)
+
+
+def _passes(frozen) -> bool:
+    """Whether a told trial passed the guards (its constraints, set by the study's driver, all <= 0)."""
+    return all(v <= 0 for v in frozen.constraints.values())
 
 
 def _pareto(trials, sign):

@@ -31,7 +31,7 @@ from vecloc.tuning import (
     tune,
 )
 from vecloc.tuning.objectives import OBJECTIVES, PENALTY
-from vecloc.tuning.study import done_count
+from vecloc.tuning.study import INSIDE_SLACK, best_trial, done_count, guard_violations, pareto_front
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 realdata = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
@@ -215,6 +215,83 @@ def test_small_study_beats_or_keeps_the_defaults_and_continues_from_the_database
     # a study made for other objectives is refused, not mixed
     with pytest.raises(TuneError, match="other settings"):
         tune(TuneConfig(**{**cfg.__dict__, "objectives": ("keyframe", "lost")}), cases=[mit_case])
+
+
+def test_guard_violations_compare_every_log_with_the_defaults():
+    ref = {"a": {"lost": 2, "inside3sigma": 0.93}, "b": {"lost": 0, "inside3sigma": 0.90, "relation": 0.03}}
+    same = guard_violations(ref, ref)
+    assert same["lost"] == 0 and same["inside3sigma"] == pytest.approx(-INSIDE_SLACK)
+    # one log losing 3 more samples, the other 5 points less inside 3 sigma: the worst log counts
+    worse = {"a": {"lost": 5, "inside3sigma": 0.95}, "b": {"lost": 0, "inside3sigma": 0.85}}
+    v = guard_violations(worse, ref)
+    assert v["lost"] == 3 and v["inside3sigma"] == pytest.approx(0.05 - INSIDE_SLACK)
+    # a log without truth has no share inside 3 sigma: not judged on it; a trial without the figure fails
+    assert guard_violations({"a": {"lost": 0}}, {"a": {"lost": 0}})["inside3sigma"] == 0
+    assert guard_violations({"a": {"lost": 0}}, ref)["inside3sigma"] == math.inf
+    with pytest.raises(ParameterError, match="unknown guard"):
+        guard_violations(ref, ref, ("relation",))
+
+
+def _told(study, number, relation, lost, inside, **attrs):
+    from optuna.distributions import FloatDistribution
+
+    t = optuna.trial.create_trial(
+        params={"x": float(number)},
+        distributions={"x": FloatDistribution(0, 10)},
+        values=[relation, lost],
+        user_attrs={"cases": {"log": {"relation": relation, "lost": lost, "inside3sigma": inside}}, **attrs},
+    )
+    study.add_trial(t)
+
+
+def test_chosen_set_is_no_worse_than_the_defaults_on_the_guards():
+    objs = check_objectives(["relation", "lost"], [])
+    study = optuna.create_study(directions=["minimize", "minimize"])
+    _told(study, 0, 0.035, 0, 0.93, defaults=True)
+    _told(study, 1, 0.030, 5, 0.95)  # most accurate, but loses the robot 5 times
+    _told(study, 2, 0.031, 0, 0.90)  # covers its error less honestly than the defaults
+    _told(study, 3, 0.033, 0, 0.925)  # within the slack of the share inside 3 sigma
+    _told(study, 4, 0.034, 0, 0.99)
+    one = objs[:1]
+    assert best_trial(study, one).number == 3
+    assert best_trial(study, one, guards=()).number == 1
+    assert best_trial(study, one, guards=("lost",)).number == 2
+    # two objectives: the front of the trials that pass, best first objective
+    assert best_trial(study, objs).number == 3
+    front = pareto_front(study.trials, [1.0, 1.0])
+    assert {t.number for t in front} == {1, 2}  # trial 2 (0.031, 0) dominates 3 and 4 without the guards
+    # nothing passes but the defaults: the defaults are chosen
+    study2 = optuna.create_study(directions=["minimize", "minimize"])
+    _told(study2, 0, 0.035, 0, 0.93, defaults=True)
+    _told(study2, 1, 0.020, 1, 0.97)
+    assert best_trial(study2, one).user_attrs.get("defaults")
+
+
+@realdata
+def test_study_tells_the_guards_as_constraints(tmp_path, mit_case):
+    cfg = TuneConfig(
+        cases=(_mit(),),
+        storage=f"sqlite:///{tmp_path / 'study.db'}",
+        n_trials=5,
+        workers=0,
+        objectives=("relation",),
+        budget_s=BUDGET_S,
+        base=BASE,
+    )
+    res = tune(cfg, cases=[mit_case])
+    study = optuna.load_study(study_name=cfg.study_name, storage=cfg.storage)
+    ref = study.trials[0]
+    assert ref.user_attrs["defaults"] and ref.constraints == {"lost": 0.0, "inside3sigma": 0.0}
+    passing = 0
+    for t in study.trials[1:]:
+        v = guard_violations(t.user_attrs["cases"], ref.user_attrs["cases"])
+        assert t.constraints == pytest.approx(v)
+        passing += all(x <= 0 for x in v.values())
+    assert res["study"]["passing_guards"] == passing + 1
+    chosen = res["figures_cases"]["mit-csail"]["chosen"]
+    d = res["figures_cases"]["mit-csail"]["defaults"]
+    assert chosen["lost"] <= d["lost"] and chosen["inside3sigma"] >= d["inside3sigma"] - INSIDE_SLACK
+    assert chosen["relation"] <= d["relation"]
 
 
 # -- resume after kill -9 ----------------------------------------------------------------------------------

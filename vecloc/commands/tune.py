@@ -54,7 +54,7 @@ def _count(text: str) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from vecloc.tuning.objectives import OBJECTIVES
-    from vecloc.tuning.study import SAMPLERS
+    from vecloc.tuning.study import GUARDS, INSIDE_SLACK, SAMPLERS
 
     p = sub.add_parser(
         "tune",
@@ -88,6 +88,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="what to optimise; several: a Pareto front (default: relation when every log has relations, "
         "else keyframe)",
+    )
+    s.add_argument(
+        "--guards",
+        nargs="*",
+        choices=list(GUARDS),
+        default=list(GUARDS),
+        help="the chosen set is no worse than the defaults on these, on every log tuned on: lost samples, "
+        f"share inside 3 sigma (down to {INSIDE_SLACK:g} less); the samplers steer by them (default: both; "
+        "--guards alone: none)",
     )
     s.add_argument(
         "--sampler", choices=SAMPLERS, default="auto", help="auto: TPE for one objective, NSGA-II for several"
@@ -209,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
         holdout=holdout,
         budget_s=args.trial_budget,
         importance=args.importance,
+        guards=tuple(args.guards),
     )
 
     def log(msg: str) -> None:
@@ -222,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
             return
         state["k"] += 1
         study = state["study"]
-        b = best_trial(study, state["objectives"])
+        b = best_trial(study, state["objectives"], guards=config.guards)
         if b is not None:
             state["best"] = ", ".join(f"{v:.4g}" for v in b.values) + f" (#{b.number})"
         next(state["bar"], None)

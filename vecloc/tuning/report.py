@@ -81,6 +81,24 @@ def _fig_row(r: Mapping) -> str:
     return " | ".join(cells)
 
 
+def _guards_line(res: dict) -> str:
+    g = res.get("guards") or {}
+    names = g.get("names") or []
+    if not names:
+        return "Guards: none (the chosen set is the best on the objectives alone)."
+    what = {
+        "lost": "no more samples lost",
+        "inside3sigma": f"a share inside 3 sigma at most {_f(g.get('inside_slack', 0), 3)} lower",
+    }
+    n = (res.get("study") or {}).get("passing_guards")
+    return (
+        "Guards: the chosen set is one of the trials no worse than the defaults on every log tuned on ("
+        + "; ".join(what.get(x, x) for x in names)
+        + ")"
+        + (f": {n} of {res['study'].get('complete')} complete trials pass." if n is not None else ".")
+    )
+
+
 def report_md(res: Mapping) -> str:
     """The markdown report of :func:`vecloc.tuning.tune`'s result."""
     st = res["study"]
@@ -93,6 +111,8 @@ def report_md(res: Mapping) -> str:
         + ", ".join(f"{o['name']} ({o['direction']}, {o['unit']})" for o in res["objectives"])
         + f". Trials finished {st['finished']} of {st['n_trials']} asked for (complete {st['complete']}, "
         f"failed {st['failed']}, retried {st['retried']}).",
+        "",
+        _guards_line(res),
         "",
         f"Logs tuned on: {', '.join(c['name'] for c in res['cases'])}"
         + (f"; held out: {', '.join(c['name'] for c in res['holdout_cases'])}." if res.get("holdout_cases") else "."),

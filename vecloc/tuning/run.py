@@ -16,11 +16,16 @@ from vecloc.tuning.space import DEFAULT_WINDOW, SearchSpace, build_space
 from vecloc.tuning.study import (
     BUDGET_FACTOR,
     GRACE_S,
+    GUARDS,
     HEARTBEAT_S,
+    INSIDE_SLACK,
     best_trial,
+    defaults_trial,
     done_count,
     open_study,
     param_importances,
+    pareto_front,
+    passes_guards,
     run_study,
 )
 from vecloc.tuning.workers import make_workers
@@ -49,6 +54,8 @@ class TuneConfig:
     budget_s: float | None = None  # fixed localizer time budget per log [s]; None: BUDGET_FACTOR x the defaults'
     budget_factor: float | None = BUDGET_FACTOR
     importance: str = "ped-anova"
+    guards: tuple[str, ...] = GUARDS  # the chosen set is no worse than the defaults on these (empty: none)
+    inside_slack: float = INSIDE_SLACK
     heartbeat_s: int = HEARTBEAT_S
     grace_s: int = GRACE_S
 
@@ -80,23 +87,25 @@ def evaluate_sets(
     return out
 
 
-def _defaults_trial(study):
-    from optuna.trial import TrialState
-
-    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
-        if t.user_attrs.get("defaults"):
-            return t
-    return None
-
-
-def study_summary(study, space: SearchSpace, objectives, *, importance: str = "ped-anova") -> dict:
-    """The study's state: counts, the chosen trial, the defaults' trial, the Pareto front, importance."""
+def study_summary(
+    study,
+    space: SearchSpace,
+    objectives,
+    *,
+    importance: str = "ped-anova",
+    guards: Sequence[str] = GUARDS,
+    inside_slack: float = INSIDE_SLACK,
+) -> dict:
+    """The study's state: counts, the chosen trial, the defaults' trial, the Pareto front (of the
+    trials that pass the guards), importance."""
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False)
     finished, running, waiting = done_count(study)
-    best = best_trial(study, objectives)
-    d = _defaults_trial(study)
+    best = best_trial(study, objectives, guards=guards, inside_slack=inside_slack)
+    d = defaults_trial(study)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    passing = [t for t in complete if passes_guards(t, d if guards else None, guards, inside_slack=inside_slack)]
     out: dict[str, Any] = {
         "counts": {
             "finished": finished,
@@ -105,7 +114,9 @@ def study_summary(study, space: SearchSpace, objectives, *, importance: str = "p
             "retried": sum("failed_trial" in t.system_attrs for t in trials),
             "running": running,
             "waiting": waiting,
+            "passing_guards": len(passing),
         },
+        "guards": {"names": list(guards), "inside_slack": inside_slack},
         "best": None,
         "defaults": None,
         "pareto": [],
@@ -123,7 +134,10 @@ def study_summary(study, space: SearchSpace, objectives, *, importance: str = "p
     if len(objectives) > 1:
         out["pareto"] = [
             {"number": t.number, "values": list(t.values), "params": dict(t.params)}
-            for t in sorted(study.best_trials, key=lambda t: t.number)
+            for t in sorted(
+                pareto_front(passing, [1.0 if o.direction == "minimize" else -1.0 for o in objectives]),
+                key=lambda t: t.number,
+            )
         ]
     out["importance"] = param_importances(study, objectives, evaluator=importance)
     return out
@@ -185,8 +199,12 @@ def tune(
             on_trial=on_trial,
             should_stop=should_stop,
             budget_factor=None if config.budget_s is not None else config.budget_factor,
+            guards=config.guards,
+            inside_slack=config.inside_slack,
         )
-    summary = study_summary(study, space, objectives, importance=config.importance)
+    summary = study_summary(
+        study, space, objectives, importance=config.importance, guards=config.guards, inside_slack=config.inside_slack
+    )
     best = summary["best"]
     res: dict[str, Any] = {
         "study": {
@@ -206,6 +224,7 @@ def tune(
         "pareto": summary["pareto"],
         "importance": summary["importance"],
         "importance_evaluator": config.importance,
+        "guards": summary["guards"],
         "best_params": None,
     }
     if best is None:

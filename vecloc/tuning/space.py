@@ -37,7 +37,9 @@ __all__ = [
 
 #: the thresholds searched when no ``--space`` is given: the ones that decide accuracy and
 #: tracking on a log with odometry (the sensor's own properties, the split-and-merge comparison
-#: method and the odometry-free motion model are left out)
+#: method and the odometry-free motion model are left out, and so is the time offset between
+#: odometry and laser: a property of one robot's clocks, which ``vecloc calibrate`` measures, not a
+#: threshold; a search finds the log's own offset and the set then fails on another robot)
 DEFAULT_SPACE = (
     "segmentation.max_gap_m",
     "segmentation.max_point_line_m",
@@ -61,7 +63,6 @@ DEFAULT_SPACE = (
     "motion.rot_per_trans",
     "motion.rot_per_rot",
     "motion.lateral_per_trans",
-    "motion.odom_time_offset_s",
     "tracking.explain_distance_m",
     "tracking.explain_tolerance",
 )

@@ -40,14 +40,20 @@ from vecloc.tuning.space import SearchSpace
 from vecloc.tuning.workers import TuneError
 
 __all__ = [
+    "GUARDS",
+    "INSIDE_SLACK",
     "SAMPLERS",
     "RunStats",
     "StudyInfo",
     "best_trial",
+    "defaults_trial",
     "done_count",
+    "guard_violations",
     "make_sampler",
     "open_study",
     "param_importances",
+    "pareto_front",
+    "passes_guards",
     "reclaim_dead_trials",
     "run_study",
 ]
@@ -55,6 +61,12 @@ __all__ = [
 log = logging.getLogger("vecloc")
 
 SAMPLERS = ("auto", "tpe", "cmaes", "nsga2", "random")
+#: the figures on which a chosen set must be no worse than the defaults, on every log tuned on
+#: (see :func:`guard_violations`): a set that is more accurate where it tracks but loses the robot
+#: more often, or covers its error less honestly, is not a better set
+GUARDS = ("lost", "inside3sigma")
+#: how much lower a trial's share inside the reported 3 sigma may be than the defaults' [1]
+INSIDE_SLACK = 0.01
 #: seconds between heartbeats of a trial in progress; a trial of another host is taken back after
 #: GRACE_S without one
 HEARTBEAT_S = 10
@@ -106,6 +118,7 @@ def quiet_optuna() -> None:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+    warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler")
 
 
 def _sqlite_fast_commits(storage) -> None:
@@ -369,6 +382,52 @@ def _attrs(result: dict, objectives: Sequence[Objective]) -> dict:
     return out
 
 
+def guard_violations(
+    cases: dict, reference: dict, guards: Sequence[str] = GUARDS, *, inside_slack: float = INSIDE_SLACK
+) -> dict[str, float]:
+    """How much worse a trial's figures (``cases``: ``{log: figures}``) are than the reference's
+    (the defaults' trial) on each guard, over the logs tuned on: ``lost`` the most samples lost
+    beyond the reference's on any log, ``inside3sigma`` the largest shortfall of the share inside
+    the reported 3 sigma beyond ``inside_slack``. A value <= 0 passes (Optuna's constraint
+    convention); a guard a log has no figure for (no truth: no share inside 3 sigma) is not judged there."""
+    out: dict[str, float] = {}
+    for g in guards:
+        if g not in ("lost", "inside3sigma"):
+            raise ParameterError(f"unknown guard {g!r}; choose from lost, inside3sigma")
+        worst = -math.inf
+        for name, ref in reference.items():
+            fig = cases.get(name) or {}
+            a, b = fig.get(g), ref.get(g)
+            if b is None or not math.isfinite(float(b)):
+                continue
+            if a is None or not math.isfinite(float(a)):
+                worst = max(worst, math.inf)
+                continue
+            worst = max(worst, float(a) - float(b) if g == "lost" else float(b) - inside_slack - float(a))
+        out[g] = 0.0 if worst == -math.inf else worst
+    return out
+
+
+def passes_guards(trial, reference, guards: Sequence[str] = GUARDS, *, inside_slack: float = INSIDE_SLACK) -> bool:
+    """Whether a complete trial is no worse than the reference trial (the defaults) on every guard."""
+    if reference is None or not guards or trial.number == reference.number:
+        return True
+    v = guard_violations(
+        trial.user_attrs.get("cases") or {}, reference.user_attrs.get("cases") or {}, guards, inside_slack=inside_slack
+    )
+    return all(x <= 0 for x in v.values())
+
+
+def defaults_trial(study):
+    """The complete trial of the defaults (the first of a new study), or None while it is not done."""
+    from optuna.trial import TrialState
+
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        if t.user_attrs.get("defaults"):
+            return t
+    return None
+
+
 def run_study(
     study,
     space: SearchSpace,
@@ -383,6 +442,8 @@ def run_study(
     on_trial: Callable[[Any, RunStats], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     budget_factor: float | None = BUDGET_FACTOR,
+    guards: Sequence[str] = GUARDS,
+    inside_slack: float = INSIDE_SLACK,
 ) -> RunStats:
     """Run the study until ``n_trials`` trials are finished in the database (see the module doc).
 
@@ -391,7 +452,9 @@ def run_study(
     ``should_stop()`` ends the run early (a dashboard's Stop), trials in progress queued again.
     ``budget_factor``: once the defaults' trial is done, a run that takes this many times its
     localizer time on a log (at least BUDGET_FLOOR_S) is stopped and penalised (a set that gets lost
-    searches the whole map, slowly); None: only the workers' own budget."""
+    searches the whole map, slowly); None: only the workers' own budget. ``guards``: each trial is
+    told with its :func:`guard_violations` against the defaults' trial as constraints (Trial.set_constraint),
+    which TPE and NSGA-II steer by (a trial that ends before the defaults' is told without)."""
     from optuna.trial import TrialState
 
     stats = RunStats(capacity=workers.capacity)
@@ -402,6 +465,7 @@ def run_study(
     me = _me()
     pending: dict[int, tuple[Any, float]] = {}  # trial number -> (trial, time submitted)
     budgets: dict[str, float] | None = None
+    reference = None  # the defaults' trial, once complete
     t_start = time.perf_counter()
     last_beat = 0.0
     storage = study._storage
@@ -450,8 +514,22 @@ def run_study(
                     trial.set_user_attr("invalid", result["invalid"])
                     frozen = study.tell(trial, state=TrialState.FAIL)
                 else:
-                    for k, v in _attrs(result, objectives).items():
+                    attrs = _attrs(result, objectives)
+                    for k, v in attrs.items():
                         trial.set_user_attr(k, v)
+                    if guards:
+                        if trial.user_attrs.get("defaults"):
+                            violations = dict.fromkeys(guards, 0.0)
+                        else:
+                            reference = reference or defaults_trial(study)
+                            ref_cases = reference.user_attrs.get("cases") or {} if reference is not None else None
+                            violations = (
+                                guard_violations(attrs["cases"], ref_cases, guards, inside_slack=inside_slack)
+                                if ref_cases is not None
+                                else {}
+                            )
+                        for g, v in violations.items():
+                            trial.set_constraint(g, min(v, 1e9))
                     values = objective_values(result["cases"], weights, objectives)
                     frozen = study.tell(trial, values)
                 stats.trials += 1
@@ -473,17 +551,34 @@ def run_study(
 
 
 # -- results -----------------------------------------------------------------------------------------------
-def best_trial(study, objectives: Sequence[Objective]):
-    """The chosen trial: the best for one objective; for several, the Pareto-optimal trial with the
-    best first objective (the others break ties). None before a trial is complete."""
+def best_trial(
+    study, objectives: Sequence[Objective], *, guards: Sequence[str] = GUARDS, inside_slack: float = INSIDE_SLACK
+):
+    """The chosen trial: among the complete trials no worse than the defaults on the ``guards``
+    (:func:`passes_guards`; the defaults' trial always is), the best for one objective; for several,
+    the trial of their Pareto front with the best first objective (the others break ties). None
+    before a trial is complete."""
     from optuna.trial import TrialState
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not complete:
         return None
+    ref = defaults_trial(study) if guards else None
+    pool = [t for t in complete if passes_guards(t, ref, guards, inside_slack=inside_slack)]
     sign = [1.0 if o.direction == "minimize" else -1.0 for o in objectives]
-    pool = study.best_trials if len(objectives) > 1 else complete
+    if len(objectives) > 1:
+        pool = pareto_front(pool, sign)
     return min(pool, key=lambda t: (*(s * v for s, v in zip(sign, t.values)), t.number))
+
+
+def pareto_front(trials: Sequence, sign: Sequence[float]) -> list:
+    """The trials no other trial of ``trials`` dominates (``sign``: +1 minimised, -1 maximised)."""
+    keys = [[s * v for s, v in zip(sign, t.values)] for t in trials]
+
+    def dominates(a, b) -> bool:
+        return all(x <= y for x, y in zip(a, b)) and any(x < y for x, y in zip(a, b))
+
+    return [t for t, k in zip(trials, keys) if not any(dominates(o, k) for o in keys if o is not k)]
 
 
 def _target(i: int, sign: float) -> Callable[[Any], float]:
