@@ -288,6 +288,9 @@ def test_study_tells_the_guards_as_constraints(tmp_path, mit_case):
         assert t.constraints == pytest.approx(v)
         passing += all(x <= 0 for x in v.values())
     assert res["study"]["passing_guards"] == passing + 1
+    from vecloc.tuning import report_md
+
+    assert f"{passing + 1} of {res['study']['complete']} complete trials pass" in report_md(res)
     chosen = res["figures_cases"]["mit-csail"]["chosen"]
     d = res["figures_cases"]["mit-csail"]["defaults"]
     assert chosen["lost"] <= d["lost"] and chosen["inside3sigma"] >= d["inside3sigma"] - INSIDE_SLACK
