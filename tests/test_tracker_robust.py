@@ -389,3 +389,27 @@ def test_a_robot_lost_in_clutter_does_not_jump_to_a_look_alike_far_away():
     err = _errors(run, res)
     assert sum(r.status is Status.LOST for r in res) > 500  # it was lost for long
     assert err.max() < 2.0
+
+
+def test_a_far_jump_must_explain_the_way_there_unless_the_scans_paused(clean_run):
+    """``Localizer._explains_the_way_there``: the scans the tracker was healthy on over the last
+    ``tracking.relocalize_past_m`` of the path, carried back along the odometry from a candidate
+    pose, must be explained at least ``lost_min_health`` times as well as the tracker did. The
+    true pose passes; poses 4 m across the corridor or turned by 0.6 rad do not (4 m along it the
+    walls explain the path as well: that the other checks must judge); after a pause
+    in the scans (a robot carried away) the path before it is not asked."""
+    loc = Localizer(clean_run.map, None, init_pose=clean_run.truth_xyt[0])
+    k = 700
+    res = [loc.step(s) for s in clean_run.scans[: k + 1]]
+    assert _errors(clean_run, res)[k] < 0.02
+    assert len(loc._anchors) > 10  # one per 0.1 m of odometry
+    true = clean_run.truth_xyt[k]
+    assert loc._explains_the_way_there(true)
+    for off in ((0.0, 4.0, 0.0), (0.0, -4.0, 0.5), (0.0, 0.0, 0.6)):
+        assert not loc._explains_the_way_there(true + np.array(off))
+    loc._pause_t = clean_run.scans[k].t  # the scans paused just before this one
+    assert loc._explains_the_way_there(true + np.array((0.0, 4.0, 0.0)))
+    off = LocalizerParams().replace("tracking", relocalize_past_m=0.0)
+    loc.set_params(off)
+    loc._pause_t = None
+    assert loc._explains_the_way_there(true + np.array((0.0, 4.0, 0.0)))  # 0: not checked

@@ -40,6 +40,23 @@ __all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "pr
 
 #: scan points tested for the health score (a subsample: the share is what matters)
 _HEALTH_POINTS = 48
+#: far relocalizations are checked against the scans of the path before (Localizer._anchors):
+#: one kept per this much odometry motion [m, rad], at most this many
+_ANCHOR_STEP_M = 0.1
+_ANCHOR_STEP_RAD = 0.1
+_ANCHORS = 128
+
+
+@dataclass(frozen=True, eq=False)
+class _Anchor:
+    """A scan the tracker was healthy on: its time, points (robot frame), odometry, explained share."""
+
+    t: float
+    points_xy: np.ndarray
+    odom: tuple[float, float, float]
+    explained: float
+
+
 #: scan points the point fallback pairs with the map, at most (a subsample)
 _POINT_PAIRS_MAX = 120
 #: heading hypotheses on each side of the prediction, at most
@@ -1053,6 +1070,10 @@ class Localizer:
         self._reloc_best: tuple[np.ndarray, np.ndarray] | None = None  # (winner, tracked pose) last search
         self._reloc_count = 0  # consecutive searches that agreed on the winner
         self._reloc_cost_s = 0.0  # the modelled CPU time of the last global search
+        # scans the tracker was healthy on, one per ~0.1 m or 0.1 rad of odometry (the path a far
+        # relocalization must also explain): (time, points in the robot frame, odometry, explained)
+        self._anchors: deque[_Anchor] = deque(maxlen=_ANCHORS)
+        self._pause_t: float | None = None  # the first scan after the last pause in the scans
         if isinstance(init_pose, str):
             if init_pose != "global":
                 raise EstimationError(f"init_pose must be a pose, None or 'global', got {init_pose!r}")
@@ -1296,6 +1317,9 @@ class Localizer:
         if self.searching:
             return self._step_global(scan)
         prev_pose, prev_t = (None if self.pose is None else self.pose.copy()), self._last_t
+        pause = self.params.tracking.relocalize_pause_s
+        if prev_t is not None and float(scan.t) - prev_t > pause:
+            self._pause_t = float(scan.t)
         pose_pred, cov_pred = self.predict_for(scan)
         done = self._extracted
         self._extracted = None
@@ -1407,6 +1431,7 @@ class Localizer:
         )
         if accepted and not too_uncertain and not (health < tp.lost_min_health):
             self.lost = False
+            self._remember_anchor(res)
         elif too_uncertain or unexplained:
             if not self.lost:
                 # lost since the last accepted correction (unexplained) or since now (too uncertain:
@@ -1458,6 +1483,50 @@ class Localizer:
         self._last_accept_t = t
         self._stop_relocalizing()
         return cov
+
+    def _remember_anchor(self, res: StepResult) -> None:
+        odom = self._odom_now
+        if odom is None or self.params.tracking.relocalize_past_m <= 0 or not math.isfinite(res.explained):
+            return
+        if self._anchors:
+            last = self._anchors[-1].odom
+            if math.hypot(odom[0] - last[0], odom[1] - last[1]) < _ANCHOR_STEP_M and (
+                abs(wrap_angle(odom[2] - last[2])) < _ANCHOR_STEP_RAD
+            ):
+                return
+        pts = res.points_xy[:: max(1, res.points_xy.shape[0] // _HEALTH_POINTS)]
+        self._anchors.append(_Anchor(float(res.t), pts, odom, float(res.explained)))
+
+    def _explains_the_way_there(self, pose) -> bool:
+        """Whether a far relocalization to ``pose`` agrees with the path the robot came along.
+
+        With odometry, ``pose`` carried back along it to the scans the tracker was healthy on over
+        the last ``tracking.relocalize_past_m`` of the path must explain them at least
+        ``tracking.lost_min_health`` times as well as the tracker did. A look-alike (a corridor seen
+        from its other end, a room's twin) explains the scan of now but not the way there. A robot
+        carried away comes with a pause in the scans (``tracking.relocalize_pause_s``): the path
+        before it says nothing, and only the scans since count. With less than a metre of path to
+        judge by, the winner is not held back."""
+        tp = self.params.tracking
+        odom = self._odom_now
+        if tp.relocalize_past_m <= 0 or odom is None or not self._anchors:
+            return True
+        pause = self._pause_t
+        got = own = 0.0
+        path, prev, n = 0.0, odom, 0
+        for a in reversed(self._anchors):
+            if pause is not None and a.t < pause:
+                break
+            path += math.hypot(a.odom[0] - prev[0], a.odom[1] - prev[1])
+            prev = a.odom
+            if path > tp.relocalize_past_m:
+                break
+            got += self._explained_at(a.points_xy, compose(pose, relative(odom, a.odom)))
+            own += a.explained
+            n += 1
+        if n < 2 or path < 1.0:
+            return True
+        return got >= tp.lost_min_health * own
 
     def _explained_at(self, points_xy: np.ndarray, pose) -> float:
         """Share of the scan the map explains at ``pose`` (map vectors within the scan's reach)."""
@@ -1570,6 +1639,10 @@ class Localizer:
                     self._reloc_count = 0
                     self._reloc_best = None
                     return res
+            if not self._explains_the_way_there(best.pose):
+                self._reloc_count = 0
+                self._reloc_best = None
+                return res
         cov = self._adopt(best, res.t, self._odom_now)
         pose = np.asarray(best.pose, np.float64).copy()
         self._typical_explained = best.explained_fraction if best.explained_fraction > 0 else math.nan

@@ -453,6 +453,25 @@ class TrackingParams(_Validated):
         0.1,
     )
     relocalize_local_rad: float = _p(0.5, "rad", 0.0, 3.2, "... or turned more than this from it", 0.05)
+    relocalize_past_m: float = _p(
+        3.0,
+        "m",
+        0.0,
+        100.0,
+        "with odometry, such a relocalization must also explain the scans the tracker was healthy on over this "
+        "much of the path before, carried back along the odometry, at least lost_min_health times as well as the "
+        "tracker did (a look-alike explains the scan of now, not the way there); 0: not checked",
+        0.1,
+    )
+    relocalize_pause_s: float = _p(
+        1.0,
+        "s",
+        0.0,
+        60.0,
+        "... unless the scans paused for longer than this since (a robot carried away): the path before says "
+        "nothing then",
+        0.1,
+    )
     relocalize_agree_m: float = _p(
         0.5, "m", 0.01, 10.0, "how close consecutive winners must be (after the motion between them)", 0.01
     )

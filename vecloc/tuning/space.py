@@ -89,6 +89,8 @@ CONDITIONS: dict[str, tuple[str, Callable[[Any], bool]]] = {
             "relocalize_refinement_s",
             "relocalize_local_m",
             "relocalize_local_rad",
+            "relocalize_past_m",
+            "relocalize_pause_s",
         )
     },
 }
