@@ -397,16 +397,25 @@ def test_a_far_jump_must_explain_the_way_there_unless_the_scans_paused(clean_run
     pose, must be explained at least ``lost_min_health`` times as well as the tracker did. The
     true pose passes; poses 4 m across the corridor or turned by 0.6 rad do not (4 m along it the
     walls explain the path as well: that the other checks must judge); after a pause
-    in the scans (a robot carried away) the path before it is not asked."""
+    in the scans (a robot carried away), or with odometry that has not moved since the last of those
+    scans (carried while the scans went on), the path before it is not asked."""
     loc = Localizer(clean_run.map, None, init_pose=clean_run.truth_xyt[0])
     k = 700
     res = [loc.step(s) for s in clean_run.scans[: k + 1]]
     assert _errors(clean_run, res)[k] < 0.02
     assert len(loc._anchors) > 10  # one per 0.1 m of odometry
+    # as when lost: no healthy scan over the last 0.3 m
+    o = loc._odom_now
+    while math.hypot(o[0] - loc._anchors[-1].odom[0], o[1] - loc._anchors[-1].odom[1]) < 0.3:
+        loc._anchors.pop()
     true = clean_run.truth_xyt[k]
     assert loc._explains_the_way_there(true)
     for off in ((0.0, 4.0, 0.0), (0.0, -4.0, 0.5), (0.0, 0.0, 0.6)):
         assert not loc._explains_the_way_there(true + np.array(off))
+    odom_now = loc._odom_now
+    loc._odom_now = loc._anchors[-1].odom  # the odometry stood still since the last healthy scan: carried?
+    assert loc._explains_the_way_there(true + np.array((0.0, 4.0, 0.0)))
+    loc._odom_now = odom_now
     loc._pause_t = clean_run.scans[k].t  # the scans paused just before this one
     assert loc._explains_the_way_there(true + np.array((0.0, 4.0, 0.0)))
     off = LocalizerParams().replace("tracking", relocalize_past_m=0.0)

@@ -95,7 +95,9 @@ def test_space_is_conditional_and_samples_valid_sets():
                                                   "tracking.relocalize_cpu_share": 0.5,
                                                   "tracking.relocalize_refinement_s": 0.001,
                                                   "tracking.relocalize_local_m": 2.0,
-                                                  "tracking.relocalize_local_rad": 0.4}))  # fmt: skip
+                                                  "tracking.relocalize_local_rad": 0.4,
+                                                  "tracking.relocalize_past_m": 2.0,
+                                                  "tracking.relocalize_pause_s": 1.5}))  # fmt: skip
     assert "estimation.consensus_m" not in off and off["tracking.relocalize_gain"] == 3.0
     # random samples from the whole valid ranges always make a valid parameter set
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))

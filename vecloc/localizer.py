@@ -1505,11 +1505,17 @@ class Localizer:
         ``tracking.lost_min_health`` times as well as the tracker did. A look-alike (a corridor seen
         from its other end, a room's twin) explains the scan of now but not the way there. A robot
         carried away comes with a pause in the scans (``tracking.relocalize_pause_s``): the path
-        before it says nothing, and only the scans since count. With less than a metre of path to
-        judge by, the winner is not held back."""
+        before it says nothing, and only the scans since count. So does odometry that has not moved
+        since the last of those scans: a robot carried while the scans went on comes with odometry
+        that stood still. With less than a metre of path to judge by, the winner is not held back."""
         tp = self.params.tracking
         odom = self._odom_now
         if tp.relocalize_past_m <= 0 or odom is None or not self._anchors:
+            return True
+        last = self._anchors[-1].odom
+        if math.hypot(odom[0] - last[0], odom[1] - last[1]) < _ANCHOR_STEP_M and (
+            abs(wrap_angle(odom[2] - last[2])) < _ANCHOR_STEP_RAD
+        ):
             return True
         pause = self._pause_t
         got = own = 0.0
