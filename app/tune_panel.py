@@ -15,7 +15,6 @@ the localizer starts where the replay starts.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 
@@ -23,6 +22,7 @@ import numpy as np
 from viser import uplot
 
 from vecloc.errors import VeclocError
+from vecloc.tuning import pareto_front
 from vecloc.tuning.objectives import PENALTY
 
 __all__ = ["TunePanel", "build"]
@@ -238,7 +238,7 @@ class TunePanel:
 
         pool = [_T(*t[:3]) for t in trials if t[3]] or [_T(*t[:3]) for t in trials]
         sign = [1.0 if o.direction == "minimize" else -1.0 for o in run.objectives]
-        front = _pareto(pool, sign)
+        front = pareto_front(pool, sign)
         best = min(front, key=lambda t: (*(s * v for s, v in zip(sign, t.values)), t.number))
         return best.params
 
@@ -280,7 +280,7 @@ class TunePanel:
                 def __init__(self, n, vals):
                     self.number, self.values = n, vals
 
-            front = sorted(_pareto([_T(t[0], t[1]) for t in order if t[3]], sign), key=lambda t: t.values[0])
+            front = sorted(pareto_front([_T(t[0], t[1]) for t in order if t[3]], sign), key=lambda t: t.values[0])
             xs = np.array([t[1][0] for t in order])
             ys = np.array([t[1][1] for t in order])
             k = np.argsort(xs, kind="stable")
@@ -322,23 +322,6 @@ class TunePanel:
 def _passes(frozen) -> bool:
     """Whether a told trial passed the guards (its constraints, set by the study's driver, all <= 0)."""
     return all(v <= 0 for v in frozen.constraints.values())
-
-
-def _pareto(trials, sign):
-    """The trials no other trial dominates (``sign`` +1 minimise, -1 maximise, per objective)."""
-    vals = [[s * v for s, v in zip(sign, t.values)] for t in trials]
-    out = []
-    for i, a in enumerate(vals):
-        if not all(math.isfinite(x) for x in a):
-            continue
-        dominated = any(
-            all(bj <= aj for aj, bj in zip(a, b)) and any(bj < aj for aj, bj in zip(a, b))
-            for j, b in enumerate(vals)
-            if j != i
-        )
-        if not dominated:
-            out.append(trials[i])
-    return out
 
 
 def build(dash) -> TunePanel:

@@ -57,6 +57,11 @@ class _Anchor:
     explained: float
 
 
+def _moved(a, b) -> bool:
+    """Whether odometry went from ``a`` to ``b`` by an anchor's step or more (in position or heading)."""
+    return math.hypot(b[0] - a[0], b[1] - a[1]) >= _ANCHOR_STEP_M or abs(wrap_angle(b[2] - a[2])) >= _ANCHOR_STEP_RAD
+
+
 #: scan points the point fallback pairs with the map, at most (a subsample)
 _POINT_PAIRS_MAX = 120
 #: heading hypotheses on each side of the prediction, at most
@@ -1488,12 +1493,8 @@ class Localizer:
         odom = self._odom_now
         if odom is None or self.params.tracking.relocalize_past_m <= 0 or not math.isfinite(res.explained):
             return
-        if self._anchors:
-            last = self._anchors[-1].odom
-            if math.hypot(odom[0] - last[0], odom[1] - last[1]) < _ANCHOR_STEP_M and (
-                abs(wrap_angle(odom[2] - last[2])) < _ANCHOR_STEP_RAD
-            ):
-                return
+        if self._anchors and not _moved(self._anchors[-1].odom, odom):
+            return
         pts = res.points_xy[:: max(1, res.points_xy.shape[0] // _HEALTH_POINTS)]
         self._anchors.append(_Anchor(float(res.t), pts, odom, float(res.explained)))
 
@@ -1512,10 +1513,7 @@ class Localizer:
         odom = self._odom_now
         if tp.relocalize_past_m <= 0 or odom is None or not self._anchors:
             return True
-        last = self._anchors[-1].odom
-        if math.hypot(odom[0] - last[0], odom[1] - last[1]) < _ANCHOR_STEP_M and (
-            abs(wrap_angle(odom[2] - last[2])) < _ANCHOR_STEP_RAD
-        ):
+        if not _moved(self._anchors[-1].odom, odom):
             return True
         pause = self._pause_t
         got = own = 0.0

@@ -16,7 +16,15 @@ from vecloc.tuning.objectives import OBJECTIVES, Objective, check_objectives, ob
 from vecloc.tuning.report import params_toml, report_md, write_params_toml
 from vecloc.tuning.run import TuneConfig, default_objectives, evaluate_sets, study_summary, tune
 from vecloc.tuning.space import DEFAULT_SPACE, DEFAULT_WINDOW, Dimension, SearchSpace, apply_values, build_space
-from vecloc.tuning.study import best_trial, done_count, open_study, param_importances, reclaim_dead_trials, run_study
+from vecloc.tuning.study import (
+    best_trial,
+    done_count,
+    open_study,
+    param_importances,
+    pareto_front,
+    reclaim_dead_trials,
+    run_study,
+)
 from vecloc.tuning.workers import TuneError, evaluate, make_workers
 
 __all__ = [
@@ -45,6 +53,7 @@ __all__ = [
     "open_study",
     "param_importances",
     "params_toml",
+    "pareto_front",
     "read_set_file",
     "reclaim_dead_trials",
     "report_md",

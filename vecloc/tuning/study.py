@@ -572,13 +572,18 @@ def best_trial(
 
 
 def pareto_front(trials: Sequence, sign: Sequence[float]) -> list:
-    """The trials no other trial of ``trials`` dominates (``sign``: +1 minimised, -1 maximised)."""
+    """The trials no other trial of ``trials`` dominates (``sign``: +1 minimised, -1 maximised);
+    a trial with a non-finite value is never on it."""
     keys = [[s * v for s, v in zip(sign, t.values)] for t in trials]
 
     def dominates(a, b) -> bool:
         return all(x <= y for x, y in zip(a, b)) and any(x < y for x, y in zip(a, b))
 
-    return [t for t, k in zip(trials, keys) if not any(dominates(o, k) for o in keys if o is not k)]
+    return [
+        t
+        for t, k in zip(trials, keys)
+        if all(math.isfinite(x) for x in k) and not any(dominates(o, k) for o in keys if o is not k)
+    ]
 
 
 def _target(i: int, sign: float) -> Callable[[Any], float]:
