@@ -170,6 +170,47 @@ def _diag(**kw) -> str | None:
     return diagnose_run(counts, **base)
 
 
+def test_sigterm_in_the_wrapper_never_escapes_main(monkeypatch, capsys) -> None:
+    """The wrapper around a command (the handler being put back, the command already returned) is
+    never interrupted: the outputs are complete, main returns 0; inside the command it is 130."""
+    import os
+
+    import vecloc.cli as cli
+
+    def quick(args):
+        return 0
+
+    def terminated(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1.0)  # interrupted here
+        return 0
+
+    def register(sub, argv=None):
+        sub.add_parser("quick").set_defaults(func=quick)
+        sub.add_parser("terminated").set_defaults(func=terminated)
+
+    real_signal = signal.signal
+    calls = []
+
+    def signal_then_term(signum, handler):
+        calls.append(handler)
+        if len(calls) == 2:  # main puts the previous handler back: a SIGTERM arrives right then
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)  # the Python handler runs here, inside the wrapper
+        return real_signal(signum, handler)
+
+    monkeypatch.setattr(cli, "_register_all", register)
+    monkeypatch.setattr(cli.signal, "signal", signal_then_term)
+    assert cli.main(["quick"]) == 0 and len(calls) == 2 and cli.termination_requested()
+    assert calls[0] is cli._terminate and signal.getsignal(signal.SIGTERM) is calls[1]
+
+    monkeypatch.setattr(cli.signal, "signal", real_signal)
+    t0 = time.monotonic()
+    assert cli.main(["terminated"]) == 130 and time.monotonic() - t0 < 0.5
+    assert capsys.readouterr().err == "vecloc: interrupted\n"
+    assert signal.getsignal(signal.SIGTERM) is calls[1]
+
+
 def test_diagnosis_only_when_most_scans_got_no_correction() -> None:
     assert _diag(counts={"ok": 140, "singular": 10}) is None
     n = 200

@@ -68,15 +68,33 @@ class _Parser(argparse.ArgumentParser):
 
 
 _terminated = False  # a SIGTERM arrived during the command in progress
+_reporting = False  # the command ended (or failed) and _run reports it
 
 
 def _quiet_unraisable(unraisable) -> None:
     pass
 
 
+def _in_command(frame) -> bool:
+    """Whether ``frame`` runs inside the command, not in the wrapper around it (before the command
+    starts, after it returned, while its end is reported or the handler is put back)."""
+    wrapper = (main.__code__, _run.__code__, _command.__code__)
+    if _reporting or frame is None or frame.f_code in wrapper:
+        return False  # between the wrapper's own statements: it checks the flag before the command
+    while frame is not None:
+        if frame.f_code in wrapper:
+            return frame.f_code is not main.__code__  # main itself calls only the signal functions
+        frame = frame.f_back
+    return True
+
+
 def _terminate(signum, frame) -> None:
     global _terminated
     _terminated = True
+    if not _in_command(frame):
+        # the wrapper: before the command, _run sees the flag and does not start it; after it, the
+        # outputs are complete and stay
+        return
     # objects the interrupt left half-built (numba / llvmlite compiling) complain when collected:
     # the process is ending, their complaints are noise
     sys.unraisablehook = _quiet_unraisable
@@ -115,8 +133,8 @@ def _forget_unhandled_interrupt() -> None:
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM ends a command like Ctrl-C: outputs in progress are removed, finished ones stay. The
     # handler comes first, so that a SIGTERM while the commands are imported is one line too.
-    global _terminated
-    _terminated = False
+    global _terminated, _reporting
+    _terminated = _reporting = False
     previous = None
     with contextlib.suppress(ValueError):  # not in the main thread (tests): leave it alone
         previous = signal.signal(signal.SIGTERM, _terminate)
@@ -124,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         return _run(argv)
     finally:
         if previous is not None:
-            with contextlib.suppress(ValueError, KeyboardInterrupt):
+            with contextlib.suppress(ValueError):
                 signal.signal(signal.SIGTERM, previous)
 
 
@@ -140,13 +158,19 @@ def _command(argv: list[str] | None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="vecloc: %(levelname)s: %(message)s"
     )
+    if _terminated:
+        raise KeyboardInterrupt
     return int(args.func(args) or 0)
 
 
 def _run(argv: list[str] | None) -> int:
+    global _reporting
     try:
+        if _terminated:  # a SIGTERM before the command started
+            raise KeyboardInterrupt
         return _command(argv)
     except BaseException as err:
+        _reporting = True
         # first: whatever an interrupt caused (a SystemError from compiled code, a wrapped error) is one
         if _terminated or _interrupted(err):
             _forget_unhandled_interrupt()
