@@ -287,7 +287,9 @@ class AppState(ComputeMixin, ViewsMixin):
                 # no pose yet: nothing to re-process from; the scan is shown with the new segmentation
                 res = self._unprocessed(self.frame.scan, old.pose, old.cov, old.reason)
                 return self._set_frame(self.frame.index, self.frame.scan, res)
-            res = process_scan(self.frame.scan, self.map, self.params, old.predicted_pose, old.predicted_cov)
+            res = process_scan(
+                self.frame.scan, self.map, self.params, old.predicted_pose, old.predicted_cov, view_share=old.view_share
+            )
             return self._set_frame(self.frame.index, self.frame.scan, res)
         if self.replay is None:
             return None

@@ -73,7 +73,9 @@ class ComputeMixin:
         tr, scan = self.track, self.replay.scans[k]
         if tr.status[k] == _GLOBAL or not pose_known(tr.pred_pose[k]):
             return self._unprocessed(scan, tr.pose[k], tr.cov[k], str(tr.reason[k]))
-        res = process_scan(scan, self.map, self.params, tr.pred_pose[k], tr.pred_cov[k])
+        res = process_scan(
+            scan, self.map, self.params, tr.pred_pose[k], tr.pred_cov[k], view_share=float(tr.view_share[k])
+        )
         if tr.version[k] == self.version:
             status = STATUS_NAMES[int(tr.status[k])]
             if status != res.status.value or not np.array_equal(tr.pose[k], res.pose):

@@ -163,6 +163,7 @@ class Track:
         self.version = np.full(cap, -1, np.int64)
         self.reason = np.full(cap, "", object)
         self.explained = np.full(cap, np.nan)  # the health: share of the scan the map explains
+        self.view_share = np.ones(cap)  # the share of one independent view the estimate counted for
         if "t" in old:
             m = old["t"].shape[0]
             for name in ("t", "pose", "cov", "pred_pose", "pred_cov", "n_vectors", "n_matches", "status", "reason"):
@@ -170,6 +171,7 @@ class Track:
             self.timings_s[:m] = old["timings_s"]
             self.version[:m] = old["version"]
             self.explained[:m] = old["explained"]
+            self.view_share[:m] = old["view_share"]
 
     @property
     def capacity(self) -> int:
@@ -189,6 +191,7 @@ class Track:
         self.status[k] = _STATUS_CODE[res.status]
         self.reason[k] = res.reason
         self.explained[k] = res.explained
+        self.view_share[k] = res.view_share
         self.timings_s[k] = [res.timings_s.get(key, np.nan) for key in TIMING_KEYS]
         self.version[k] = version
 
@@ -207,6 +210,7 @@ class Track:
             "reason",
             "timings_s",
             "explained",
+            "view_share",
         ):
             getattr(self, name)[k] = getattr(src, name)[k]
         self.version[k] = src.version[k]

@@ -35,7 +35,16 @@ from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, Mot
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.vmap import VectorMap
 
-__all__ = ["Localizer", "Status", "StepResult", "iter_localizer", "predict", "process_scan", "run_localizer"]
+__all__ = [
+    "Localizer",
+    "Status",
+    "StepResult",
+    "iter_localizer",
+    "predict",
+    "process_scan",
+    "run_localizer",
+    "scan_view_share",
+]
 
 
 #: scan points tested for the health score (a subsample: the share is what matters)
@@ -99,6 +108,7 @@ class StepResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     explained: float = math.nan  # share of the scan's points the map explains at ``pose`` (the health)
     from_points: bool = False  # the estimate came from the scan's points (too few vectors), not its vectors
+    view_share: float = 1.0  # the share of one independent view the estimate counted for (process_scan)
 
     @property
     def n_scan_vectors(self) -> int:
@@ -302,6 +312,36 @@ def _max_var_xy(cov) -> float:
     """The largest eigenvalue of the position block of ``cov`` (3 x 3 or 2 x 2), at least 0."""
     a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
     return max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0)
+
+
+def scan_view_share(prev_pose, pose_pred, ep: EstimationParams) -> float:
+    """How much of one independent view of the map a scan taken at ``pose_pred`` adds to the one
+    taken at ``prev_pose``: the distance moved over ``estimation.view_distance_m`` plus the turn
+    over ``estimation.view_angle_rad``, within [``estimation.view_min_share``, 1].
+
+    Scans a few millimetres apart see the same walls from the same place: the errors of their
+    estimates (the map's own, a pairing that is a little off, a box's corner) are the same, and a
+    filter that fuses each as news grows confident of them. The AMCL counterpart is its update
+    distance (``update_min_d``), which skips such scans; here each counts for its share."""
+    if ep.view_distance_m <= 0:
+        return 1.0
+    prev = np.asarray(prev_pose, np.float64)
+    new = np.asarray(pose_pred, np.float64)
+    if not (np.isfinite(prev).all() and np.isfinite(new).all()):
+        return 1.0
+    moved = math.hypot(float(new[0] - prev[0]), float(new[1] - prev[1])) / ep.view_distance_m
+    turned = abs(wrap_angle(float(new[2] - prev[2]))) / ep.view_angle_rad
+    return min(max(moved + turned, ep.view_min_share), 1.0)
+
+
+def _position_scaled(cov: np.ndarray, factor: float) -> np.ndarray:
+    """``cov`` with its position part (x, y rows and columns) scaled by ``factor`` (the variances
+    by ``factor``, the correlations with the heading by its square root)."""
+    if factor == 1.0:
+        return cov
+    r = math.sqrt(factor)
+    s = np.array([r, r, 1.0])
+    return cov * s[:, None] * s[None, :]
 
 
 @nb.njit(cache=True)
@@ -819,18 +859,28 @@ def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp:
 
 
 def process_scan(
-    scan: Scan, vm: VectorMap, params: LocalizerParams, pose_pred, cov_pred, *, extracted=None
+    scan: Scan,
+    vm: VectorMap,
+    params: LocalizerParams,
+    pose_pred,
+    cov_pred,
+    *,
+    extracted=None,
+    view_share: float = 1.0,
 ) -> StepResult:
     """Steps 1-3 on one scan at a predicted pose; never raises on a bad scan (it reports a status).
 
     The gates of step 2 (direction, distance, candidate region) grow with the predicted pose
     uncertainty, so a tracker whose prediction has drifted still finds its walls; the estimate's
     covariance (eq. 29) is inflated by the model error the sensor model does not know about
-    (``estimation.model_sigma_*``) and the fused covariance never falls below it.
+    (``estimation.model_sigma_*``) and the fused covariance never falls below it. ``view_share``
+    (0, 1] is how much of one independent view of the map the scan adds: the
+    estimate's position covariance is divided by it before the fusion (:func:`scan_view_share`).
     """
     t0 = time.perf_counter()
     pose_pred = np.asarray(pose_pred, np.float64)
     cov_pred = np.asarray(cov_pred, np.float64)
+    share = min(max(float(view_share), 1e-6), 1.0) if math.isfinite(view_share) else 1.0
     sp, mp, ep = params.segmentation, params.matching, params.estimation
     # Step 1: vector extraction (robot frame)
     if extracted is None:
@@ -902,7 +952,7 @@ def process_scan(
         timings = {"extract": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         return StepResult(
             scan.t, pose, cov, pose_pred, cov_pred, status, points, vectors, shown, box, est, reason, timings, health,
-            from_points,
+            from_points, share,
         )  # fmt: skip
 
     from_points = False
@@ -917,7 +967,7 @@ def process_scan(
     if est.singular and not from_points:
         est = _along_from_points(points, est, cov_pred, mm, cand, params) or est
     model = _model_cov(ep)
-    est = _with_cov(est, est.cov + model)
+    est = _with_cov(est, _position_scaled(est.cov, 1.0 / share) + model)
     corr = est.pose - pose_pred
     k = ep.gate_sigma
     lim_m = max(ep.max_correction_m, k * math.sqrt(_max_var_xy(cov_pred)))
@@ -1329,7 +1379,14 @@ class Localizer:
         done = self._extracted
         self._extracted = None
         extracted = (done[1], done[2]) if done is not None and done[0] is scan else None
-        res = process_scan(scan, self.map, self.params, pose_pred, cov_pred, extracted=extracted)
+        # with odometry, scans close together are not independent views (without it the prediction
+        # comes from the scans themselves, and their own match already says how far they moved)
+        share = 1.0
+        if scan.odom_pose is not None and prev_pose is not None:
+            share = scan_view_share(prev_pose, pose_pred, self.params.estimation)
+        res = process_scan(
+            scan, self.map, self.params, pose_pred, cov_pred, extracted=extracted, view_share=share
+        )
         res = self._confirm(res)
         res = self._judge(res)
         if self.lost and self.params.tracking.relocalize:

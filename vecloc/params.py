@@ -197,6 +197,22 @@ class EstimationParams(_Validated):
     max_residual_m: float = _p(
         0.1, "m", 0.001, 5.0, "a pair whose RMS end-point residual exceeds this is dropped", 0.005
     )
+    view_distance_m: float = _p(
+        0.1,
+        "m",
+        0.0,
+        10.0,
+        "with odometry, a scan's estimate counts as one independent view of the map once the robot moved this far "
+        "since the previous scan; a scan from nearer repeats that one's errors (the map's, the pairing's) and "
+        "counts as its share of a view: its position covariance is divided by the share (0: every scan in full)",
+        0.01,
+    )
+    view_angle_rad: float = _p(
+        0.1, "rad", 0.001, 10.0, "... or turned this much (distance and turn add up, each in proportion)", 0.01
+    )
+    view_min_share: float = _p(
+        0.25, "1", 0.001, 1.0, "the least share of a view one scan counts for (a robot standing still)", 0.005
+    )
     max_correction_m: float = _p(1.0, "m", 0.01, 20.0, "a correction larger than this is rejected", 0.01)
     max_correction_rad: float = _p(0.35, "rad", 0.001, 1.5, "a heading correction larger than this is rejected", 0.005)
     gate_sigma: float = _p(

@@ -123,12 +123,12 @@ def pipeline_speed(*, seed: int = 1, n_scans: int = 1500, big: int = 100_000) ->
     for name, vm in (("map_200", small), (f"map_{big}", large)):
         _ = vm.index  # the index is built with the map, not per scan
         for s, r in zip(run.scans[:50], steps[:50], strict=True):  # warm up
-            process_scan(s, vm, params, r.predicted_pose, r.predicted_cov)
+            process_scan(s, vm, params, r.predicted_pose, r.predicted_cov, view_share=r.view_share)
         times = []
         for _rep in range(3):
             for s, r in zip(run.scans, steps, strict=True):
                 t0 = time.perf_counter()
-                process_scan(s, vm, params, r.predicted_pose, r.predicted_cov)
+                process_scan(s, vm, params, r.predicted_pose, r.predicted_cov, view_share=r.view_share)
                 times.append(time.perf_counter() - t0)
         out[name] = {
             "vectors": len(vm),
