@@ -1384,9 +1384,7 @@ class Localizer:
         share = 1.0
         if scan.odom_pose is not None and prev_pose is not None:
             share = scan_view_share(prev_pose, pose_pred, self.params.estimation)
-        res = process_scan(
-            scan, self.map, self.params, pose_pred, cov_pred, extracted=extracted, view_share=share
-        )
+        res = process_scan(scan, self.map, self.params, pose_pred, cov_pred, extracted=extracted, view_share=share)
         res = self._confirm(res)
         res = self._judge(res)
         if self.lost and self.params.tracking.relocalize:
