@@ -964,10 +964,13 @@ def process_scan(
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
     if not est.ok:
         return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
+    # a scan's share of a view divides what its matches say; the fix along parallel walls from the
+    # points across them carries the map wall's own error, counted once per scan already
+    est = _with_cov(est, _position_scaled(est.cov, 1.0 / share))
     if est.singular and not from_points:
         est = _along_from_points(points, est, cov_pred, mm, cand, params) or est
     model = _model_cov(ep)
-    est = _with_cov(est, _position_scaled(est.cov, 1.0 / share) + model)
+    est = _with_cov(est, est.cov + model)
     corr = est.pose - pose_pred
     k = ep.gate_sigma
     lim_m = max(ep.max_correction_m, k * math.sqrt(_max_var_xy(cov_pred)))
