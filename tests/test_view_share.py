@@ -91,3 +91,21 @@ def test_a_box_corner_seen_scan_after_scan_does_not_pull_the_pose_off():
     stretch = slice(950, 1250)  # the box's corner alone
     assert err_every[stretch].max() > 0.07 and (err_every[stretch] > 3 * sig_every[stretch]).mean() > 0.2
     assert err[stretch].max() < 0.06 and (err[stretch] <= 3 * sig[stretch]).all()
+
+
+def test_a_consensus_needs_views_not_just_scans():
+    """Refused corrections win when consecutive scans agree on them (the prediction was wrong). In
+    a hall at 37.5 Hz three scans 8 mm apart agreed on the same wrong fit of a few points and moved
+    a pose 2 cm off to 0.36 m off; counted in views, the consensus waits for scans from elsewhere."""
+    world = generate_world("hall", 4, obstacle_ratio=0.15)
+    cfg = suite_config(speed_mps=0.3, scan_period_s=0.02664, odom_noise_frac=0.1, seed=4)
+    run = with_odometry_noise(simulate_run(world, cfg, max_scans=4800), 0.1)
+    loc = Localizer(run.map, None, init_pose=run.truth_xyt[0])
+    res = [loc.step(s) for s in run.scans]
+    pose = np.array([r.pose for r in res])
+    err = np.hypot(*(pose[:, :2] - run.truth_xyt[:, :2]).T)
+    assert err[4600:].max() < 0.1
+    # the wrong fit was offered there, and refused
+    assert sum(r.status is Status.REJECTED for r in res[4680:4720]) >= 3
+    views = [float(r.reason.split()[2]) for r in res if r.reason.startswith("consensus of ")]
+    assert all(v >= loc.params.estimation.consensus_scans - 1e-6 for v in views)

@@ -1027,7 +1027,7 @@ class _Pending:
 
     pose: np.ndarray  # the scan's estimate (map frame)
     observable: np.ndarray  # (k, 3) the directions it observed
-    count: int  # consecutive scans that agreed so far
+    count: float  # consecutive scans that agreed so far, in views (each its share of one)
 
 
 @dataclass(frozen=True, eq=False)
@@ -1428,7 +1428,7 @@ class Localizer:
         if res.status is not Status.REJECTED or est is None or not est.ok or ep.consensus_scans == 0:
             self._pending = None
             return res
-        count = 1
+        count = res.view_share  # views, not scans: scans a few mm apart agree on the same mistake
         prev = self._pending
         if prev is not None and self.pose is not None:
             # the previous refused estimate, moved by this scan's predicted motion
@@ -1438,9 +1438,9 @@ class Localizer:
             obs = est.observable
             d_xy = np.linalg.norm(obs[:, :2] @ diff[:2])
             if d_xy <= ep.consensus_m and abs(diff[2]) <= ep.consensus_rad:
-                count = prev.count + 1
+                count = prev.count + res.view_share
         self._pending = _Pending(est.pose.copy(), est.observable.copy(), count)
-        if count < ep.consensus_scans:
+        if count < ep.consensus_scans - 1e-9:
             return res
         # the scans agree: accept only if the map explains this scan better at the estimate
         view = self.map.matching_view.merged
@@ -1458,7 +1458,7 @@ class Localizer:
         pose, cov, _ = _fuse(res.predicted_pose, widened, est.pose, est.cov, est.observable)
         cov = _floor_cov(cov, _model_cov(ep))
         status = Status.SINGULAR if est.singular else Status.OK
-        reason = f"consensus of {count} scans ({res.reason})"
+        reason = f"consensus of {count:.3g} views ({res.reason})"
         return dataclasses.replace(res, pose=pose, cov=cov, status=status, reason=reason, explained=at_est)
 
     def _too_uncertain(self, cov) -> bool:

@@ -284,8 +284,9 @@ class EstimationParams(_Validated):
         "scans",
         0,
         20,
-        "a correction that fails the checks is accepted when this many consecutive scans agree on it and the map "
-        "explains the scan better there than at the prediction (the prediction was wrong, not the scans); 0: never",
+        "a correction that fails the checks is accepted when consecutive scans worth this many views (each its "
+        "share of one, see view_distance_m) agree on it and the map explains the scan better there than at the "
+        "prediction (the prediction was wrong, not the scans); 0: never",
         1,
     )
     consensus_m: float = _p(0.15, "m", 0.0, 5.0, "position agreement of consecutive corrections for consensus", 0.01)
