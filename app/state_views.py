@@ -97,6 +97,7 @@ class ViewsMixin:
                     pose=tuple(float(v) for v in r.pose),
                     pose_known=known,
                     explained=float(r.explained),
+                    view_share=float(r.view_share),
                     since_correction=self.track.since_correction(f.index) if f.index < self.track.n else None,
                     sigma3=tuple(
                         3 * math.sqrt(max(float(r.cov[i, i]), 0.0)) if np.isfinite(r.cov[i, i]) else math.nan

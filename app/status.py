@@ -25,8 +25,9 @@ BADGE_TEXT = {
 
 def health_html(st: dict) -> str:
     """The health at a glance: a badge in the status' colour, the health score (share of the scan
-    the map explains), the scans since the last full correction (status ``ok``), and a banner
-    when the tracker is ``lost``. Empty before the first scan."""
+    the map explains), the scans since the last full correction (status ``ok``), the share of a
+    view the scan counted for when less than one, and a banner when the tracker is ``lost``.
+    Empty before the first scan."""
     status = st.get("status")
     if st.get("index", -1) < 0 or status is None:
         return ""
@@ -44,10 +45,18 @@ def health_html(st: dict) -> str:
         if since is None
         else f"{since} scan{'s' if since != 1 else ''} since the last full correction"
     )
+    share = st.get("view_share", 1.0)
+    view_txt = (
+        f'<span data-vecloc="view" title="scans close together repeat the same errors: this one counted as '
+        f'{share:.2f} of an independent view of the map (estimation.view_distance_m)">'
+        f"counted as {share:.2f} of a view</span>"
+        if np.isfinite(share) and share < 1.0
+        else ""
+    )
     out = (
         f'<div style="display:flex;gap:10px;align-items:center;flex-wrap:wrap">{badge}'
         f'<span data-vecloc="health">health <b>{score}</b> of the scan explained</span>'
-        f'<span data-vecloc="since">{since_txt}</span></div>'
+        f'<span data-vecloc="since">{since_txt}</span>{view_txt}</div>'
     )
     if status == "lost":
         out += (

@@ -227,6 +227,19 @@ def test_status_line_shows_counts_and_latency(trial):
     assert "scan 31 / 400" in text and "3.5 ms" in text and "error" in text
 
 
+def test_the_health_line_says_what_share_of_a_view_the_scan_counted_for(trial, reference):
+    from app.status import health_html
+
+    st, _ = make_state(trial)
+    st.seek(30)
+    share = reference[30].view_share
+    assert 0 < share < 1  # 8 mm a scan: a quarter of a view
+    assert st.frame.result.view_share == share and st.status()["view_share"] == share
+    assert f"counted as {share:.2f} of a view" in health_html(st.status())
+    whole = dict(st.status(), view_share=1.0)
+    assert "of a view" not in health_html(whole)
+
+
 def test_odometry_is_moved_to_the_start_pose(trial):
     odom = odometry_in_map(trial.scans, (1.0, 2.0, np.pi / 2))
     np.testing.assert_allclose(odom[0], (1.0, 2.0, np.pi / 2), atol=1e-12)
