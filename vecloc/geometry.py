@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-__all__ = ["compose", "ellipse_xy", "line_crossings", "relative", "wrap_angle", "yaw_to_quaternion"]
+__all__ = ["compose", "ellipse_xy", "line_crossings", "motion_novelty", "relative", "wrap_angle", "yaw_to_quaternion"]
 
 
 def wrap_angle(a):
@@ -25,6 +25,13 @@ def relative(a, b) -> tuple[float, float, float]:
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
     return (c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2])))
+
+
+def motion_novelty(delta, distance_m: float, angle_rad: float) -> float:
+    """How far a motion ``delta`` = (dx, dy, dtheta) [m, m, rad] goes towards a new view of the
+    surroundings: the distance over ``distance_m`` plus the turn over ``angle_rad`` (unbounded;
+    callers clip it). Scans that close together see the same walls from the same place."""
+    return math.hypot(delta[0], delta[1]) / distance_m + abs(delta[2]) / angle_rad
 
 
 def interpolate_pose(t_a: float, pose_a, t_b: float, pose_b, t: float) -> tuple[float, float, float]:

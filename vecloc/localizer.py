@@ -29,7 +29,7 @@ import numpy as np
 from vecloc.errors import EstimationError
 from vecloc.estimation import PoseEstimate, _prepare, _result, _solve, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
-from vecloc.geometry import compose, interpolate_pose, relative, se2_exp, se2_log, wrap_angle
+from vecloc.geometry import compose, interpolate_pose, motion_novelty, relative, se2_exp, se2_log, wrap_angle
 from vecloc.matching import Matches, _match, candidate_box, explained_fraction_in, match_points
 from vecloc.params import EstimationParams, LocalizerParams, MatchingParams, MotionParams
 from vecloc.scan import Scan, scan_points_xy
@@ -322,23 +322,21 @@ def scan_view_share(prev_pose, pose_pred, ep: EstimationParams) -> float:
     Scans a few millimetres apart see the same walls from the same place: the errors of their
     estimates (the map's own, a pairing that is a little off, a box's corner) are the same, and a
     filter that fuses each as news grows confident of them. The AMCL counterpart is its update
-    distance (``update_min_d``), which skips such scans; here each counts for its share."""
+    distance (``update_min_d``), which skips such scans; here each counts for its share. The global
+    tracker weighs its evidence by the same measure (:func:`vecloc.geometry.motion_novelty`)."""
     if ep.view_distance_m <= 0:
         return 1.0
     prev = np.asarray(prev_pose, np.float64)
     new = np.asarray(pose_pred, np.float64)
     if not (np.isfinite(prev).all() and np.isfinite(new).all()):
         return 1.0
-    moved = math.hypot(float(new[0] - prev[0]), float(new[1] - prev[1])) / ep.view_distance_m
-    turned = abs(wrap_angle(float(new[2] - prev[2]))) / ep.view_angle_rad
-    return min(max(moved + turned, ep.view_min_share), 1.0)
+    delta = (float(new[0] - prev[0]), float(new[1] - prev[1]), wrap_angle(float(new[2] - prev[2])))
+    return min(max(motion_novelty(delta, ep.view_distance_m, ep.view_angle_rad), ep.view_min_share), 1.0)
 
 
 def _position_scaled(cov: np.ndarray, factor: float) -> np.ndarray:
     """``cov`` with its position part (x, y rows and columns) scaled by ``factor`` (the variances
     by ``factor``, the correlations with the heading by its square root)."""
-    if factor == 1.0:
-        return cov
     r = math.sqrt(factor)
     s = np.array([r, r, 1.0])
     return cov * s[:, None] * s[None, :]
@@ -966,7 +964,8 @@ def process_scan(
         return result(Status.REJECTED, pose_pred, cov_pred, est, "no valid root")
     # a scan's share of a view divides what its matches say; the fix along parallel walls from the
     # points across them carries the map wall's own error, counted once per scan already
-    est = _with_cov(est, _position_scaled(est.cov, 1.0 / share))
+    if share < 1.0:
+        est = _with_cov(est, _position_scaled(est.cov, 1.0 / share))
     if est.singular and not from_points:
         est = _along_from_points(points, est, cov_pred, mm, cand, params) or est
     model = _model_cov(ep)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vecloc.geometry import compose, relative
+from vecloc.geometry import compose, motion_novelty, relative
 from vecloc.globalloc.index import PairIndex
 from vecloc.globalloc.params import GlobalParams
 from vecloc.globalloc.search import (
@@ -225,7 +225,7 @@ class GlobalTracker:
         if delta is None:
             return 1.0
         gp = self.params
-        return min(1.0, math.hypot(delta[0], delta[1]) / gp.novelty_distance_m + abs(delta[2]) / gp.novelty_angle_rad)
+        return min(1.0, motion_novelty(delta, gp.novelty_distance_m, gp.novelty_angle_rad))
 
     def _carry(self, tr: _Track, sd: ScanData, delta, first_gate: float) -> Candidate:
         """The hypothesis moved by ``delta`` (if any), refined and scored on ``sd``."""
