@@ -153,6 +153,30 @@ def test_driving_with_odometry_resolves_the_corridor_at_its_one_distinct_place()
     assert tracker.start_poses[0] is not None and _err(tracker.start_poses[0], (52.0, 0.1, 0.0))[0] < 0.1
 
 
+def test_a_place_once_fixed_stays_found_down_a_plain_corridor():
+    # a plain corridor (no doors) with one niche: seen at the start, left behind after 8 m
+    length, half = 100.0, 1.2
+    south = [(0.0, -half), (29.0, -half), (29.0, -half - 1.0), (31.0, -half - 1.0), (31.0, -half), (length, -half)]
+    north = [(length, half), (0.0, half)]
+    v = np.array(south + north)
+    segs = np.hstack([v, np.roll(v, -1, axis=0)])
+    vm = VectorMap.from_segments(segs)
+    tracker = GlobalTracker(vm, index=build_pair_index(vm))
+    rng = np.random.default_rng(8)
+    xs = np.arange(24.0, 38.0, 0.4)  # within the 30 scans the tracker keeps
+    statuses, singular = [], []
+    for k, x in enumerate(xs):
+        res = tracker.update(_scan(segs, (x, 0.1, 0.0), rng, t=k * 0.2), None if k == 0 else (0.4, 0.0, 0.0))
+        statuses.append(res.status)
+        singular.append(res.best.singular)
+    # the last scans see the two parallel walls only, yet the place the niche fixed is carried by
+    # the odometry and stays found (a look-alike further on would have been scored on the niche too)
+    assert all(singular[-10:]) and not any(singular[:5])
+    assert all(s is GlobalStatus.FOUND for s in statuses[-10:])
+    e_m, e_rad = _err(res.best.pose, (xs[-1], 0.1, 0.0))
+    assert e_m < 0.1 and e_rad < math.radians(1.0)
+
+
 def test_a_bare_scanner_is_followed_by_matching_alone(clean):
     world, index = clean
     tracker = GlobalTracker(world.map, index=index)

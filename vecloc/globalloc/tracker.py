@@ -58,6 +58,9 @@ class _Track:
     singular: bool  # at the last scan
     votes: float = 0.0
     origin: np.ndarray | None = None  # its pose at the tracker's first scan, when it reaches back to it
+    #: some scan it was scored on fixed its position in every direction (non-parallel matches);
+    #: carried by odometry along parallel walls since (no sliding), the position stays fixed
+    fixed: bool = False
 
     @property
     def explained(self) -> float:
@@ -147,7 +150,7 @@ class GlobalTracker:
             delta_used = relative(self._tracks[best].pose, moved[best].pose)
         # scans taken from about the same place are not independent evidence
         w = 1.0 if not self._history else self._novelty(delta_used)
-        carried = [self._add(tr, c, w) for tr, c in zip(self._tracks, moved, strict=True)]
+        carried = [self._add(tr, c, w, sticky=delta is not None) for tr, c in zip(self._tracks, moved, strict=True)]
         self._history.append(_Past(sd, delta_used, w))
         self._null += w * null_log_likelihood(sd, gp)
         # 2. a fresh search on this scan; poses no hypothesis covers enter, scored on the past scans too
@@ -155,7 +158,7 @@ class GlobalTracker:
         self.last_refinements += stats.n_seeds
         new = [c for c in cands if not any(same_pose(c.pose, t.pose, gp) for t in carried)]
         for c in new[: gp.max_new_per_scan]:
-            carried.append(self._newcomer(c, first_gate, w))
+            carried.append(self._newcomer(c, first_gate, w, sticky=delta is not None))
         for p in poses:
             p = np.asarray(p, np.float64)
             if p.shape != (3,) or not np.isfinite(p).all() or any(same_pose(p, t.pose, gp) for t in carried):
@@ -173,7 +176,7 @@ class GlobalTracker:
                     True,
                     0.0,
                 )
-            carried.append(self._newcomer(c, first_gate, w))
+            carried.append(self._newcomer(c, first_gate, w, sticky=delta is not None))
         # 3. merge hypotheses that converged, drop the hopeless ones
         self._tracks = self._prune(carried)
         self.n_updates += 1
@@ -214,7 +217,7 @@ class GlobalTracker:
             [t.n_scans for t in tracks],
             self._null,
             gp,
-            singular=bool(tracks and tracks[0].singular),
+            singular=bool(tracks and not tracks[0].fixed),
         )
         return status, ratio
 
@@ -248,8 +251,10 @@ class GlobalTracker:
         return c
 
     @staticmethod
-    def _add(tr: _Track, c: Candidate, w: float, *, move: bool = True) -> _Track:
-        """``tr`` with one more scan's evidence ``c`` weighted by ``w`` (and its pose, when ``move``)."""
+    def _add(tr: _Track, c: Candidate, w: float, *, move: bool = True, sticky: bool = True) -> _Track:
+        """``tr`` with one more scan's evidence ``c`` weighted by ``w`` (and its pose, when ``move``).
+        ``sticky``: a position once fixed stays fixed (odometry carried it along parallel walls);
+        without odometry only this scan's matches can fix it."""
         return _Track(
             c.pose if move else tr.pose,
             c.cov if move else tr.cov,
@@ -261,9 +266,10 @@ class GlobalTracker:
             c.singular if move else tr.singular,
             tr.votes,
             tr.origin,
+            (tr.fixed and sticky) or not c.singular,
         )
 
-    def _newcomer(self, c: Candidate, first_gate: float, w: float) -> _Track:
+    def _newcomer(self, c: Candidate, first_gate: float, w: float, *, sticky: bool = True) -> _Track:
         """A hypothesis first seen at the latest scan, scored on the earlier scans as well: its pose
         is carried back through the recorded motion and refined at each earlier scan."""
         past = list(self._history)
@@ -277,6 +283,7 @@ class GlobalTracker:
             c.n_matches,
             c.singular,
             c.votes,
+            fixed=not c.singular,
         )
         pose = np.asarray(c.pose, np.float64)
         for k in range(len(past) - 1, 0, -1):
@@ -293,6 +300,8 @@ class GlobalTracker:
                 )
             pose = back.pose
             tr = self._add(tr, back, past[k - 1].weight, move=False)
+        if not sticky:
+            tr = dataclasses.replace(tr, fixed=not c.singular)
         missing = self.n_updates + 1 - tr.n_scans
         if missing == 0:
             tr = dataclasses.replace(tr, origin=pose)
