@@ -219,6 +219,45 @@ def test_small_study_beats_or_keeps_the_defaults_and_continues_from_the_database
         tune(TuneConfig(**{**cfg.__dict__, "objectives": ("keyframe", "lost")}), cases=[mit_case])
 
 
+def test_done_count_counts_in_the_database_as_the_trials_say(tmp_path):
+    """The driver's counting queries agree with reading every trial back, in every state (an
+    invalid set's failure counts as done, any other failure does not)."""
+    import optuna
+    from optuna.trial import TrialState
+
+    from vecloc.tuning.study import _rdb_backend
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 's.db'}", study_name="s")
+    for k in range(5):
+        t = study.ask()
+        t.suggest_float("x", 0.0, 1.0)
+        if k < 2:
+            study.tell(t, float(k))
+        elif k == 2:
+            t.set_user_attr("invalid", "not a valid set")
+            study.tell(t, state=TrialState.FAIL)
+        elif k == 3:
+            study.tell(t, state=TrialState.FAIL)  # a crashed run: retried, not done
+        # k == 4 stays running
+    study.enqueue_trial({"x": 0.5})
+    assert _rdb_backend(study) is not None
+    counted = done_count(study)
+    trials = study.get_trials(deepcopy=False)
+    by_hand = (
+        sum(
+            t.state == TrialState.COMPLETE or (t.state == TrialState.FAIL and "invalid" in t.user_attrs) for t in trials
+        ),
+        sum(t.state == TrialState.RUNNING for t in trials),
+        sum(t.state == TrialState.WAITING for t in trials),
+    )
+    assert counted == by_hand == (3, 1, 1)
+    # another storage is counted by reading the trials back
+    mem = optuna.create_study()
+    mem.tell(mem.ask(), 1.0)
+    assert _rdb_backend(mem) is None and done_count(mem) == (1, 0, 0)
+
+
 def test_guard_violations_compare_every_log_with_the_defaults():
     ref = {"a": {"lost": 2, "inside3sigma": 0.93}, "b": {"lost": 0, "inside3sigma": 0.90, "relation": 0.03}}
     same = guard_violations(ref, ref)

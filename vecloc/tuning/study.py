@@ -286,11 +286,53 @@ def reclaim_dead_trials(study, *, grace_s: float = GRACE_S) -> int:
     return n
 
 
+def _rdb_backend(study):
+    """The study's RDBStorage (under optuna's cache), or None for another storage."""
+    from optuna.storages import RDBStorage
+
+    storage = study._storage
+    backend = getattr(storage, "_backend", storage)
+    return backend if isinstance(backend, RDBStorage) else None
+
+
+def _done_count_sql(rdb, study_id: int) -> tuple[int, int, int]:
+    """:func:`done_count` as two counting queries: reading every trial back (its parameters and
+    attributes decoded) grows with the study, and the driver asks once or twice per trial."""
+    from optuna.storages._rdb import models
+    from optuna.storages._rdb.storage import _create_scoped_session
+    from optuna.trial import TrialState
+    from sqlalchemy import func
+
+    trial = models.TrialModel
+    attr = models.TrialUserAttributeModel
+    with _create_scoped_session(rdb.scoped_session) as session:
+        counts = dict(
+            session.query(trial.state, func.count(trial.trial_id))
+            .filter(trial.study_id == study_id)
+            .group_by(trial.state)
+            .all()
+        )
+        invalid = (
+            session.query(func.count(attr.trial_user_attribute_id))
+            .join(trial, attr.trial_id == trial.trial_id)
+            .filter(trial.study_id == study_id, trial.state == TrialState.FAIL, attr.key == "invalid")
+            .scalar()
+        )
+    return (
+        int(counts.get(TrialState.COMPLETE, 0)) + int(invalid or 0),
+        int(counts.get(TrialState.RUNNING, 0)),
+        int(counts.get(TrialState.WAITING, 0)),
+    )
+
+
 def done_count(study) -> tuple[int, int, int]:
     """(finished, in progress, queued) trials in the database; finished = complete, or failed as an
     invalid parameter set (never retried)."""
     from optuna.trial import TrialState
 
+    rdb = _rdb_backend(study)
+    if rdb is not None:
+        return _done_count_sql(rdb, study._study_id)
     done = running = waiting = 0
     for t in study.get_trials(deepcopy=False):
         if t.state == TrialState.COMPLETE or (t.state == TrialState.FAIL and "invalid" in t.user_attrs):
