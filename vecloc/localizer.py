@@ -326,11 +326,9 @@ def scan_view_share(prev_pose, pose_pred, ep: EstimationParams) -> float:
     tracker weighs its evidence by the same measure (:func:`vecloc.geometry.motion_novelty`)."""
     if ep.view_distance_m <= 0:
         return 1.0
-    prev = np.asarray(prev_pose, np.float64)
-    new = np.asarray(pose_pred, np.float64)
-    if not (np.isfinite(prev).all() and np.isfinite(new).all()):
+    if not (np.isfinite(prev_pose).all() and np.isfinite(pose_pred).all()):
         return 1.0
-    delta = (float(new[0] - prev[0]), float(new[1] - prev[1]), wrap_angle(float(new[2] - prev[2])))
+    delta = relative(prev_pose, pose_pred)
     return min(max(motion_novelty(delta, ep.view_distance_m, ep.view_angle_rad), ep.view_min_share), 1.0)
 
 

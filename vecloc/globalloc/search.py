@@ -1009,8 +1009,8 @@ def decide(
 
     Found: the best is plausible, not ``singular`` (its matched vectors fix the position in
     every direction: along parallel walls only the points would, which map gaps and look-alike
-    corridors make unreliable; over several scans, see :class:`GlobalTracker`), was scored on ``min_scans`` scans, and beats every other
-    hypothesis and the reference by ``found_log_ratio``. Ambiguous: some hypothesis is
+    corridors make unreliable; over several scans, see :class:`GlobalTracker`), was scored on
+    ``min_scans`` scans, and beats every other hypothesis and the reference by ``found_log_ratio``. Ambiguous: some hypothesis is
     plausible, but not by that margin. None: no plausible hypothesis.
     """
     if len(log_likelihoods) == 0:

@@ -140,6 +140,7 @@ class GlobalTracker:
 
             raise EstimationError(f"odom_delta must be three finite numbers (dx, dy, dtheta), got {odom_delta!r}")
         first_gate = gp.track_distance_m if delta is not None else gp.no_odom_distance_m
+        sticky = delta is not None  # odometry carries a fixed position along parallel walls
         self.last_refinements = 0
         # 1. carry every hypothesis to this scan, re-refine and re-score it
         moved = [self._carry(tr, sd, delta, first_gate) for tr in self._tracks]
@@ -150,7 +151,7 @@ class GlobalTracker:
             delta_used = relative(self._tracks[best].pose, moved[best].pose)
         # scans taken from about the same place are not independent evidence
         w = 1.0 if not self._history else self._novelty(delta_used)
-        carried = [self._add(tr, c, w, sticky=delta is not None) for tr, c in zip(self._tracks, moved, strict=True)]
+        carried = [self._add(tr, c, w, sticky=sticky) for tr, c in zip(self._tracks, moved, strict=True)]
         self._history.append(_Past(sd, delta_used, w))
         self._null += w * null_log_likelihood(sd, gp)
         # 2. a fresh search on this scan; poses no hypothesis covers enter, scored on the past scans too
@@ -158,7 +159,7 @@ class GlobalTracker:
         self.last_refinements += stats.n_seeds
         new = [c for c in cands if not any(same_pose(c.pose, t.pose, gp) for t in carried)]
         for c in new[: gp.max_new_per_scan]:
-            carried.append(self._newcomer(c, first_gate, w, sticky=delta is not None))
+            carried.append(self._newcomer(c, first_gate, w, sticky=sticky))
         for p in poses:
             p = np.asarray(p, np.float64)
             if p.shape != (3,) or not np.isfinite(p).all() or any(same_pose(p, t.pose, gp) for t in carried):
@@ -176,7 +177,7 @@ class GlobalTracker:
                     True,
                     0.0,
                 )
-            carried.append(self._newcomer(c, first_gate, w, sticky=delta is not None))
+            carried.append(self._newcomer(c, first_gate, w, sticky=sticky))
         # 3. merge hypotheses that converged, drop the hopeless ones
         self._tracks = self._prune(carried)
         self.n_updates += 1

@@ -332,7 +332,9 @@ def done_count(study) -> tuple[int, int, int]:
 
     rdb = _rdb_backend(study)
     if rdb is not None:
-        return _done_count_sql(rdb, study._study_id)
+        # optuna's table models are not its public API: should they change, count the slow way
+        with contextlib.suppress(ImportError, AttributeError):
+            return _done_count_sql(rdb, study._study_id)
     done = running = waiting = 0
     for t in study.get_trials(deepcopy=False):
         if t.state == TrialState.COMPLETE or (t.state == TrialState.FAIL and "invalid" in t.user_attrs):
