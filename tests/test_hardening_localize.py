@@ -114,7 +114,8 @@ def _check_tries(results: list, n_scans: int) -> int:
         assert "Traceback" not in err and "Exception" not in err, err
         if rc == 130:
             interrupted += 1
-            assert err == "vecloc: interrupted\n" and not exists
+            # outputs in progress are removed; one finished before the signal (written whole) stays
+            assert err == "vecloc: interrupted\n" and (not exists or rows == n_scans + 1), (err, exists, rows)
         elif rc == 0:  # the signal came after the run
             assert err.count("\n") == 1 and err.startswith(f"vecloc: {n_scans} scans") and rows == n_scans + 1
         else:

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vecloc.extraction import extract_vectors
-from vecloc.matching import candidate_box, match_full_search, match_vectors, segment_distance2
+from vecloc.matching import candidate_box, match_at, match_full_search, match_vectors, segment_distance2
 from vecloc.params import MatchingParams
 from vecloc.scan import Scan, scan_points_xy
 from vecloc.spatial import build_grid_index
@@ -55,6 +55,42 @@ def test_end_points_resolve_collinear_ambiguity():
     )
     m = match_full_search(s, vm, MatchingParams(max_distance_m=3.0))
     assert m.map_index.tolist() == [1]
+
+
+def _one_vector(start, end):
+    from vecloc.extraction import ScanVectors
+
+    z2 = np.zeros((1, 2, 2))
+    ln = math.dist(start, end)
+    return ScanVectors(
+        np.array([start], float), np.array([end], float), np.array([ln]), np.array([0.01]), np.array([30]),
+        np.zeros(1), np.zeros(1), z2, z2, z2, np.zeros(1, np.int64), np.zeros(1, np.int64),
+    )  # fmt: skip
+
+
+def test_the_heading_widens_the_distance_gate_only_where_a_turn_moves_the_end_points_off_the_wall():
+    # the robot at the origin facing +x, its heading uncertain by 1 deg, its position by 2.5 cm
+    cov_xy, var_theta = np.diag([0.025**2, 0.025**2]), math.radians(1.0) ** 2
+    kw = dict(cov_xy=cov_xy, gate_sigma=3.0, var_theta=var_theta, max_gate_m=1.0)
+    # a wall seen head-on 7.5 m ahead (free space towards the robot), and a side wall seen at a grazing angle
+    vm = VectorMap.from_segments([[7.5, -3.0, 7.5, 3.0], [10.0, 1.5, 0.0, 1.5]])
+    cand = np.arange(len(vm), dtype=np.int64)
+    # a cabinet's face 35 cm in front of the head-on wall: a turn moves it along the wall, not onto it
+    cabinet = _one_vector((7.15, -0.3), (7.15, 0.3))
+    assert len(match_at(cabinet, (0.0, 0.0, 0.0), vm, cand, 0.2, 0.2, **kw)) == 0
+    # the side wall 6-7 m away seen from a heading 2 deg off (2 sigma): its end points are 21-24 cm off
+    # the wall, beyond the fixed gate, and a turn moves them across it by 6-7 m times dtheta
+    c, s = math.cos(math.radians(-2.0)), math.sin(math.radians(-2.0))
+    side = _one_vector((c * 7.0 - s * 1.5, s * 7.0 + c * 1.5), (c * 6.0 - s * 1.5, s * 6.0 + c * 1.5))
+    assert len(match_at(side, (0.0, 0.0, 0.0), vm, cand, 0.2, 0.2, cov_xy=cov_xy)) == 0  # no heading term
+    m = match_at(side, (0.0, 0.0, 0.0), vm, cand, 0.2, 0.2, **kw)
+    assert m.map_index.tolist() == [1]
+    # an end point beyond an end of a map vector moves off it by the whole dtheta |q|: a 0.5 m piece of
+    # the head-on wall, and the wall 0.7 m long seen from 2 deg off, its start 21 cm beyond the piece
+    piece = VectorMap.from_segments([[7.5, -0.25, 7.5, 0.25]])
+    wall = _one_vector((c * 7.5 + s * 0.2, s * 7.5 - c * 0.2), (c * 7.5 - s * 0.5, s * 7.5 + c * 0.5))
+    m = match_at(wall, (0.0, 0.0, 0.0), piece, np.zeros(1, np.int64), 0.2, 0.2, **kw)
+    assert m.map_index.tolist() == [0] and math.sqrt(m.distance2_m2[0]) > 0.2
 
 
 def test_direction_gate_separates_the_two_sides_of_a_wall():

@@ -143,6 +143,28 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
     return max(a * lam * lam + b * lam + c, 0.0)
 
 
+@nb.njit(cache=True, inline="always")
+def _expected_d2(p_s, p_e, qsx, qsy, qex, qey, m_s, m_e, u, cov_xy, var_theta) -> float:
+    """The expected dist^2 (eq. 7) of a true pair from the predicted pose's uncertainty: the end points
+    ``p`` (``q`` from the robot, map axes) against the map segment m_s -> m_e (direction ``u``). The
+    position moves both across the segment. A turn dtheta moves an end point beside the segment
+    across it by dtheta (q . u), and one beyond an end of it by up to dtheta |q|."""
+    nx = -u[1]
+    ny = u[0]
+    var_n = nx * nx * cov_xy[0, 0] + 2.0 * nx * ny * cov_xy[0, 1] + ny * ny * cov_xy[1, 1]
+    ln = (m_e[0] - m_s[0]) * u[0] + (m_e[1] - m_s[1]) * u[1]
+    turn = 0.0
+    for k in range(2):
+        px, py, qx, qy = (p_s[0], p_s[1], qsx, qsy) if k == 0 else (p_e[0], p_e[1], qex, qey)
+        t = (px - m_s[0]) * u[0] + (py - m_s[1]) * u[1]
+        if 0.0 <= t <= ln:
+            a = qx * u[0] + qy * u[1]
+            turn += a * a
+        else:
+            turn += qx * qx + qy * qy
+    return 2.0 * var_n + turn * var_theta
+
+
 @nb.njit(cache=True)
 def _match(
     pose,
@@ -164,14 +186,18 @@ def _match(
     """Scan vectors given in the robot frame are placed at ``pose`` (x, y, theta) on the fly.
 
     A pair is accepted when dist^2 (eq. 7) is under ``max_d2``, or under ``k2`` times its
-    expected value from the predicted pose uncertainty: 2 n^T cov_xy n across the map vector
-    (normal n) for the position, plus (r_1^2 + r_2^2) var_theta for the heading, which moves an
-    end point at range r_j by about r_j dtheta. A robot whose position along a corridor has drifted
-    still matches the next door jamb, and one whose heading is uncertain still matches far walls,
+    expected value from the predicted pose uncertainty (:func:`_expected_d2`): 2 n^T cov_xy n
+    across the map vector (normal n) for the position; for the heading, a turn dtheta moves an end
+    point q (from the robot, map axes) by dtheta q^perp, whose part across the map vector (direction
+    u) is dtheta (q . u). A wall seen head-on hardly moves across itself when the heading is
+    uncertain; one seen at a grazing angle far away does, and an end point beyond either end of the
+    map vector may move off it by the whole dtheta |q|. A robot whose position along a corridor has
+    drifted still matches the next door jamb, and one whose heading is uncertain still matches far walls,
     while the gate stays as tight as the prediction is; it never grows beyond ``cap_d2``.
     """
     n_s = s_start_r.shape[0]
     cos_gate = np.cos(max_angle)
+    widest = max(max_d2, cap_d2) if k2 > 0.0 else max_d2  # no gate is wider
     c = np.cos(pose[2])
     s = np.sin(pose[2])
     s_start = np.empty((n_s, 2))
@@ -187,14 +213,11 @@ def _match(
         norm = np.sqrt(dx * dx + dy * dy)
         best = np.inf
         arg = -1
-        r2_sum = 0.0
-        if var_theta > 0.0:
-            r2_sum = (
-                s_start_r[i, 0] * s_start_r[i, 0]
-                + s_start_r[i, 1] * s_start_r[i, 1]
-                + s_end_r[i, 0] * s_end_r[i, 0]
-                + s_end_r[i, 1] * s_end_r[i, 1]
-            )
+        # the end points from the robot, in the map's axes (a turn moves them across their perpendicular)
+        qsx = s_start[i, 0] - pose[0]
+        qsy = s_start[i, 1] - pose[1]
+        qex = s_end[i, 0] - pose[0]
+        qey = s_end[i, 1] - pose[1]
         if norm > 0.0:
             ux = dx / norm
             uy = dy / norm
@@ -203,19 +226,19 @@ def _match(
                 # direction gate: |angle(s_i) - angle(m_j)| under the threshold (as a cosine)
                 if ux * m_dir[j, 0] + uy * m_dir[j, 1] < cos_gate:
                     continue
-                gate = max_d2
-                if k2 > 0.0:
-                    nx = -m_dir[j, 1]
-                    ny = m_dir[j, 0]
-                    var_n = nx * nx * cov_xy[0, 0] + 2.0 * nx * ny * cov_xy[0, 1] + ny * ny * cov_xy[1, 1]
-                    gate = max(gate, min(k2 * (2.0 * var_n + r2_sum * var_theta), cap_d2))
-                limit = min(gate, best)
-                # eq. 7: both end points to the map segment
+                # eq. 7: both end points to the map segment (the start alone rules out most candidates)
                 d2 = _point_seg_d2(s_start[i, 0], s_start[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
-                if d2 >= limit:
+                if d2 >= min(widest, best):
                     continue
                 d2 += _point_seg_d2(s_end[i, 0], s_end[i, 1], m_start[j, 0], m_start[j, 1], m_end[j, 0], m_end[j, 1])
-                if d2 < limit:
+                if d2 >= best:
+                    continue
+                gate = max_d2
+                if d2 >= gate and k2 > 0.0:
+                    exp_d2 = _expected_d2(s_start[i], s_end[i], qsx, qsy, qex, qey, m_start[j], m_end[j], m_dir[j],
+                                          cov_xy, var_theta)  # fmt: skip
+                    gate = max(gate, min(k2 * exp_d2, cap_d2))
+                if d2 < gate:
                     best = d2
                     arg = j
         out_map[i] = arg
