@@ -212,3 +212,36 @@ def test_the_major_axis_is_numpys_largest_eigenvector():
         u = _major_axis(cov)
         assert abs(abs(float(u @ vec[:, 1])) - 1.0) < 1e-9 or lam[1] - lam[0] < 1e-9 * lam[1]
         assert _max_var_xy(cov) == pytest.approx(lam[1], rel=1e-9, abs=1e-300)
+
+
+def test_pillars_drawn_as_polygons_are_matched_by_their_points_not_by_chords_across_their_pieces():
+    # two round pillars drawn as 24-gons (7.9 cm pieces), nothing else in range: the scan's vectors are
+    # chords across several pieces, each pointing another way than the piece it pairs with
+    import dataclasses
+
+    a = -np.linspace(0.0, 2.0 * math.pi, 25)  # clockwise: the free space outside on the left
+    seg = np.vstack(
+        [np.column_stack([cx + 0.3 * np.cos(a[:-1]), cy + 0.3 * np.sin(a[:-1]), cx + 0.3 * np.cos(a[1:]),
+                          cy + 0.3 * np.sin(a[1:])]) for cx, cy in ((1.5, 0.6), (2.0, -0.7))]
+    )  # fmt: skip
+    vm = VectorMap.from_segments(seg)
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 361)
+    vectors_only = LocalizerParams()
+    vectors_only = dataclasses.replace(
+        vectors_only, estimation=dataclasses.replace(vectors_only.estimation, point_fallback_pairs=0)
+    )
+    rng = np.random.default_rng(0)
+    err = {"default": [], "vectors": []}
+    from_points = 0
+    for _ in range(20):
+        truth = np.array([0.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)])
+        scan = Scan(0.0, angles, cast(tuple(truth), angles, seg) + rng.normal(0.0, 0.01, angles.size))
+        pred = truth + np.array([0.02, -0.02, math.radians(1.0)])
+        cov = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2])
+        for name, p in (("default", LocalizerParams()), ("vectors", vectors_only)):
+            res = process_scan(scan, vm, p, pred, cov)
+            assert res.status is Status.OK
+            err[name].append(abs(math.degrees(wrap_angle(res.pose[2] - truth[2]))))
+            from_points += name == "default" and res.from_points
+    assert from_points >= 16
+    assert np.mean(err["default"]) < 0.25 and np.mean(err["default"]) < 0.5 * np.mean(err["vectors"])

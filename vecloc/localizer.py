@@ -482,6 +482,13 @@ def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerPar
     return est
 
 
+def _spans_pieces(vectors: ScanVectors, matches: Matches, mm) -> bool:
+    """Whether every matched scan vector is longer than the map vector it is paired with."""
+    if len(matches) == 0:
+        return False
+    return bool((vectors.length_m[matches.scan_index] > mm.lengths_m[matches.map_index]).all())
+
+
 def _along_from_points(points, est: PoseEstimate, cov_pred, mm, cand, params: LocalizerParams) -> PoseEstimate | None:
     """A singular estimate (all matched vectors parallel: a corridor) fixed along the walls by the
     scan's points on map walls across them: a far end wall too far for a vector of its own, a door
@@ -952,10 +959,17 @@ def process_scan(
         )  # fmt: skip
 
     from_points = False
-    if est is None and ep.point_fallback_pairs > 0 and len(vectors) <= ep.point_fallback_max_vectors:
-        # too few vectors (pillars, far walls out of range): the scan's points against the map vectors
-        est = _points_estimate(points, pose_pred, cov_pred, mm, cand, params)
-        from_points = est is not None
+    if (
+        ep.point_fallback_pairs > 0
+        and len(vectors) <= ep.point_fallback_max_vectors
+        and (est is None or _spans_pieces(vectors, matches, mm))
+    ):
+        # too few vectors (pillars, far walls out of range): the scan's points against the map vectors;
+        # also when every pair's scan vector is longer than its map vector: a chord across several pieces
+        # of a polygonal pillar or a curved wall points another way than any one of them
+        est_p = _points_estimate(points, pose_pred, cov_pred, mm, cand, params)
+        if est_p is not None or est is None:
+            est, from_points = est_p, est_p is not None
     if est is None:
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
     if not est.ok:
