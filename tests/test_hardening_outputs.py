@@ -207,3 +207,21 @@ def test_output_set_renames_all_or_removes_all(tmp_path, monkeypatch):
             out.temp(c).write_text("C")
             out.temp(d).write_text("D")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
+
+
+def test_an_interrupt_between_two_statements_leaves_no_temporary_output(tmp_path: Path) -> None:
+    # an interrupt can land after a temporary file exists and before the code that would remove it
+    # runs (before a ``with`` is entered, between two outputs of a set): the command's interrupt
+    # handler removes every output still unfinished, and only those
+    done = tmp_path / "done.csv"
+    with AtomicFile(done) as fh:
+        fh.fh.write("kept\n")
+    cut_short = AtomicFile(tmp_path / "cut.csv")  # never committed nor aborted
+    pending = OutputSet([tmp_path / "a.log", tmp_path / "b.csv"])
+    assert len(list(tmp_path.glob(".*.part"))) == 3
+    assert atomic.remove_unfinished() == 3
+    assert not list(tmp_path.glob(".*.part")) and done.read_text() == "kept\n"
+    assert atomic.remove_unfinished() == 0
+    cut_short.abort()  # removing twice is harmless
+    pending.abort()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["done.csv"]

@@ -8,7 +8,9 @@
   it does not exist yet unless overwriting was asked for.
 
 A read-only folder, a full disk or a quota give an :class:`~vecloc.errors.OutputError` (one line),
-and no temporary file is left behind, even when closing the file fails.
+and no temporary file is left behind, even when closing the file fails. A temporary file is
+registered as unfinished from the moment it exists (interrupts are held while it is created), and
+an interrupted command removes what is still unfinished (:func:`remove_unfinished`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import signal
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
@@ -23,7 +26,28 @@ from typing import IO
 
 from vecloc.errors import OutputError
 
-__all__ = ["AtomicFile", "OutputSet", "check_outputs"]
+__all__ = ["AtomicFile", "OutputSet", "check_outputs", "remove_unfinished"]
+
+#: temporary files not yet renamed into place nor removed: an interrupt can land between two
+#: statements anywhere, so the command's interrupt handler removes what is left here
+_UNFINISHED: set[str] = set()
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def remove_unfinished() -> int:
+    """Remove every temporary output still in progress (an interrupted command); returns how many."""
+    n = 0
+    for tmp in list(_UNFINISHED):
+        _UNFINISHED.discard(tmp)
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+            n += 1
+    return n
+
+
+def _finished(tmp: str | os.PathLike[str]) -> None:
+    _UNFINISHED.discard(os.fspath(tmp))
+
 
 #: errors of writing that are the output's fault (not a bug, not an input's): one line for the user
 WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
@@ -75,11 +99,21 @@ def _file_mode(path: str | os.PathLike[str]) -> None:
 
 
 def _temp_beside(path: Path, suffix: str) -> tuple[int, str]:
+    """A temporary file beside ``path``, registered as unfinished before an interrupt can land."""
     parent = path.parent if str(path.parent) else Path(".")
+    blocked = False
+    with contextlib.suppress(ValueError, OSError, AttributeError):  # no signal mask on this platform
+        signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+        blocked = True
     try:
-        return tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=suffix)
+        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=suffix)
+        _UNFINISHED.add(tmp)
+        return fd, tmp
     except OSError as err:
         raise OutputError(f"cannot write in {parent}: {err.strerror or err}") from err
+    finally:
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
 
 class AtomicFile:
@@ -104,11 +138,13 @@ class AtomicFile:
         except BaseException:
             os.close(fd)
             Path(self._tmp).unlink(missing_ok=True)
+            _finished(self._tmp)
             raise
 
     def _drop(self) -> None:
         with contextlib.suppress(OSError):
             Path(self._tmp).unlink(missing_ok=True)
+        _finished(self._tmp)
 
     def commit(self) -> None:
         """Close and rename over ``path`` (once; later calls do nothing)."""
@@ -119,6 +155,7 @@ class AtomicFile:
             self.fh.close()
             _file_mode(self._tmp)
             os.replace(self._tmp, self.path)
+            _finished(self._tmp)
         except OSError as err:
             with contextlib.suppress(OSError):
                 self.fh.close()
@@ -189,6 +226,7 @@ class OutputSet:
         for tmp in self._tmp.values():
             with contextlib.suppress(OSError):
                 tmp.unlink(missing_ok=True)
+            _finished(tmp)
 
     def commit(self) -> None:
         done: list[Path] = []
@@ -196,6 +234,7 @@ class OutputSet:
             for p in self.paths:
                 _file_mode(self._tmp[p])
                 os.replace(self._tmp[p], p)
+                _finished(self._tmp[p])
                 done.append(p)
         except OSError as err:
             for p in done:

@@ -174,6 +174,9 @@ def _run(argv: list[str] | None) -> int:
         # first: whatever an interrupt caused (a SystemError from compiled code, a wrapped error) is one
         if _terminated or _interrupted(err):
             _forget_unhandled_interrupt()
+            from vecloc.atomic import remove_unfinished
+
+            remove_unfinished()  # an output whose cleanup the interrupt itself cut short
             print("vecloc: interrupted", file=sys.stderr)
             return 130
         if isinstance(err, VeclocError):
