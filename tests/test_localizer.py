@@ -245,3 +245,27 @@ def test_pillars_drawn_as_polygons_are_matched_by_their_points_not_by_chords_acr
             from_points += name == "default" and res.from_points
     assert from_points >= 16
     assert np.mean(err["default"]) < 0.25 and np.mean(err["default"]) < 0.5 * np.mean(err["vectors"])
+
+
+def test_the_covariance_floor_is_the_same_whatever_the_map_axes():
+    from vecloc.localizer import _floor_cov
+
+    floor = np.diag([0.02**2, 0.02**2, math.radians(0.34) ** 2])
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        # a covariance long along a corridor (3-6 cm) and short across it (5-15 mm), any direction
+        along, across = rng.uniform(0.03, 0.06), rng.uniform(0.005, 0.015)
+        a = rng.uniform(-math.pi, math.pi)
+        rot = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        base = np.diag([along**2, across**2, math.radians(rng.uniform(0.1, 1.0)) ** 2])
+        base[0, 2] = base[2, 0] = 0.3 * along * math.sqrt(base[2, 2])
+        out = _floor_cov(rot @ base @ rot.T, floor)
+        # the floor rotates with the covariance: the corridor's length is kept, its width raised to 2 cm
+        assert np.allclose(out, rot @ _floor_cov(base, floor) @ rot.T, rtol=1e-9, atol=1e-15)
+        u = rot[:2, 0]
+        assert u @ out[:2, :2] @ u == pytest.approx(along**2, rel=1e-9)
+        assert np.linalg.eigvalsh(out[:2, :2]).min() == pytest.approx(0.02**2, rel=1e-9)
+        assert np.all(np.linalg.eigvalsh(out) > 0)
+    # a covariance above the floor everywhere is left as it is
+    big = np.diag([0.05**2, 0.03**2, math.radians(1.0) ** 2])
+    assert np.allclose(_floor_cov(big, floor), big)

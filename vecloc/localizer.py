@@ -342,15 +342,44 @@ def _position_scaled(cov: np.ndarray, factor: float) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """``cov`` with each axis' variance raised to at least the floor's (correlations scaled along)."""
-    scale = np.empty(3)
-    for i in range(3):
-        v = max(cov[i, i], 1e-300)
-        scale[i] = math.sqrt(max(v, floor[i, i]) / v)
+    """``cov`` raised to at least the floor (x, y: ``floor[0, 0]`` in every direction; theta:
+    ``floor[2, 2]``), the correlations scaled along: ``S cov S^T`` with S scaling the position's
+    principal axes and the heading. Per axis of the map instead, a covariance long along a corridor
+    at 28 deg to the x axis was widened across it, and the next fix across the walls took that back
+    from its length: the variance along the corridor stayed at 2.6 cm while the pose drifted 8 cm."""
+    a = cov[0, 0]
+    b = cov[0, 1]
+    c = cov[1, 1]
+    half = 0.5 * (a - c)
+    r = math.sqrt(half * half + b * b)
+    lam1 = 0.5 * (a + c) + r
+    lam2 = max(0.5 * (a + c) - r, 1e-300)
+    lam1 = max(lam1, lam2)
+    if r > 0.0:
+        ang = 0.5 * math.atan2(2.0 * b, a - c)
+    else:
+        ang = 0.0
+    co = math.cos(ang)
+    si = math.sin(ang)
+    f_xy = floor[0, 0]
+    s1 = math.sqrt(max(lam1, f_xy) / lam1)
+    s2 = math.sqrt(max(lam2, f_xy) / lam2)
+    sm = np.zeros((3, 3))
+    # V diag(s1, s2) V^T, V = [[co, -si], [si, co]]
+    sm[0, 0] = co * co * s1 + si * si * s2
+    sm[0, 1] = co * si * (s1 - s2)
+    sm[1, 0] = sm[0, 1]
+    sm[1, 1] = si * si * s1 + co * co * s2
+    v = max(cov[2, 2], 1e-300)
+    sm[2, 2] = math.sqrt(max(v, floor[2, 2]) / v)
     out = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            out[i, j] = cov[i, j] * scale[i] * scale[j]
+            acc = 0.0
+            for k in range(3):
+                for m in range(3):
+                    acc += sm[i, k] * cov[k, m] * sm[j, m]
+            out[i, j] = acc
     return out
 
 
