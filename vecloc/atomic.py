@@ -137,8 +137,7 @@ class AtomicFile:
             self.fh: IO = os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="")
         except BaseException:
             os.close(fd)
-            Path(self._tmp).unlink(missing_ok=True)
-            _finished(self._tmp)
+            self._drop()
             raise
 
     def _drop(self) -> None:

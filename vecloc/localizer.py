@@ -352,13 +352,9 @@ def _floor_cov(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
     c = cov[1, 1]
     half = 0.5 * (a - c)
     r = math.sqrt(half * half + b * b)
-    lam1 = 0.5 * (a + c) + r
+    lam1 = max(0.5 * (a + c) + r, 1e-300)
     lam2 = max(0.5 * (a + c) - r, 1e-300)
-    lam1 = max(lam1, lam2)
-    if r > 0.0:
-        ang = 0.5 * math.atan2(2.0 * b, a - c)
-    else:
-        ang = 0.0
+    ang = 0.5 * math.atan2(2.0 * b, a - c)  # the major axis (0 for a round one)
     co = math.cos(ang)
     si = math.sin(ang)
     f_xy = floor[0, 0]
@@ -997,8 +993,8 @@ def process_scan(
         # also when every pair's scan vector is longer than its map vector: a chord across several pieces
         # of a polygonal pillar or a curved wall points another way than any one of them
         est_p = _points_estimate(points, pose_pred, cov_pred, mm, cand, params)
-        if est_p is not None or est is None:
-            est, from_points = est_p, est_p is not None
+        if est_p is not None:
+            est, from_points = est_p, True
     if est is None:
         return result(Status.TOO_FEW_MATCHES, pose_pred, cov_pred, None, f"{len(matches)} match(es)")
     if not est.ok:

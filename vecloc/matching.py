@@ -144,10 +144,10 @@ def _point_seg_d2(rx, ry, q1x, q1y, q2x, q2y):
 
 
 @nb.njit(cache=True, inline="always")
-def _expected_d2(p_s, p_e, qsx, qsy, qex, qey, m_s, m_e, u, cov_xy, var_theta) -> float:
+def _expected_d2(p_s, p_e, pose, m_s, m_e, u, cov_xy, var_theta) -> float:
     """The expected dist^2 (eq. 7) of a true pair from the predicted pose's uncertainty: the end points
-    ``p`` (``q`` from the robot, map axes) against the map segment m_s -> m_e (direction ``u``). The
-    position moves both across the segment. A turn dtheta moves an end point beside the segment
+    ``p`` (map frame; q = p - the pose's position) against the map segment m_s -> m_e (direction ``u``).
+    The position moves both across the segment. A turn dtheta moves an end point beside the segment
     across it by dtheta (q . u), and one beyond an end of it by up to dtheta |q|."""
     nx = -u[1]
     ny = u[0]
@@ -155,7 +155,9 @@ def _expected_d2(p_s, p_e, qsx, qsy, qex, qey, m_s, m_e, u, cov_xy, var_theta) -
     ln = (m_e[0] - m_s[0]) * u[0] + (m_e[1] - m_s[1]) * u[1]
     turn = 0.0
     for k in range(2):
-        px, py, qx, qy = (p_s[0], p_s[1], qsx, qsy) if k == 0 else (p_e[0], p_e[1], qex, qey)
+        px, py = (p_s[0], p_s[1]) if k == 0 else (p_e[0], p_e[1])
+        qx = px - pose[0]
+        qy = py - pose[1]
         t = (px - m_s[0]) * u[0] + (py - m_s[1]) * u[1]
         if 0.0 <= t <= ln:
             a = qx * u[0] + qy * u[1]
@@ -213,11 +215,6 @@ def _match(
         norm = np.sqrt(dx * dx + dy * dy)
         best = np.inf
         arg = -1
-        # the end points from the robot, in the map's axes (a turn moves them across their perpendicular)
-        qsx = s_start[i, 0] - pose[0]
-        qsy = s_start[i, 1] - pose[1]
-        qex = s_end[i, 0] - pose[0]
-        qey = s_end[i, 1] - pose[1]
         if norm > 0.0:
             ux = dx / norm
             uy = dy / norm
@@ -235,8 +232,7 @@ def _match(
                     continue
                 gate = max_d2
                 if d2 >= gate and k2 > 0.0:
-                    exp_d2 = _expected_d2(s_start[i], s_end[i], qsx, qsy, qex, qey, m_start[j], m_end[j], m_dir[j],
-                                          cov_xy, var_theta)  # fmt: skip
+                    exp_d2 = _expected_d2(s_start[i], s_end[i], pose, m_start[j], m_end[j], m_dir[j], cov_xy, var_theta)
                     gate = max(gate, min(k2 * exp_d2, cap_d2))
                 if d2 < gate:
                     best = d2
