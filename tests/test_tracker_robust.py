@@ -14,6 +14,7 @@ from vecloc.cli import main
 from vecloc.geometry import compose, relative
 from vecloc.localizer import Localizer, Status
 from vecloc.params import LocalizerParams
+from vecloc.scan import Scan
 from vecloc.sim.kidnap import kidnap, without_odometry
 from vecloc.sim.raycast import raycast
 from vecloc.sim.simulate import SimConfig, simulate_run
@@ -231,6 +232,35 @@ def test_a_far_end_wall_fixes_the_position_along_a_corridor():
     assert abs(res0.pose[0] - 2.25) < 0.01  # along the walls the prediction stays
 
 
+def test_a_side_corridor_far_beyond_one_gate_is_found_by_searching_along_the_axis():
+    """A bare scanner stood still in a plain corridor while its estimate drifted on 1.5 m (the scans
+    could not tell), 0.6 m std-dev along the corridor. When the side corridor comes into view, one
+    gate wide enough for 3 std-devs would pair its near wall with the far wall of the map's side
+    corridor, 25 cm away; the search along the axis puts it where it is."""
+    from vecloc.localizer import process_scan
+    from vecloc.vmap import VectorMap
+
+    # free space counter-clockwise: a corridor along y, a side corridor to +x at -0.9 < y < 0.8
+    v = np.array([(-1.2, -12.0), (1.6, -12.0), (1.6, -0.9), (8.0, -0.9), (8.0, 0.8), (1.6, 0.8), (1.6, 12.0),
+                  (-1.2, 12.0)])  # fmt: skip
+    segs = np.hstack([v, np.roll(v, -1, axis=0)])
+    vm = VectorMap.from_segments(segs)
+    truth = np.array([0.0, -1.9, -0.39])
+    a = np.radians(np.linspace(-90.0, 90.0, 361))
+    r, _ = raycast(tuple(truth), a, segs, 8.0)
+    r = r + np.random.default_rng(3).normal(0.0, 0.01, r.size)
+    scan = Scan(0.0, a, np.where(np.isfinite(r), r, np.nan), max_range_m=8.0)
+    pred = truth + np.array([0.0, -1.5, 0.0])
+    cov = np.diag([0.05**2, 0.6**2, 0.005**2])
+    res = process_scan(scan, vm, LocalizerParams(), pred, cov)
+    assert res.status is Status.OK
+    assert math.hypot(*(res.pose[:2] - truth[:2])) < 0.05
+    # one wide gate instead: the wrong walls pair up, and the estimate stays far from the truth
+    off = LocalizerParams.from_dict({"matching": {"position_search_cap_m": 0.0}})
+    res0 = process_scan(scan, vm, off, pred, cov)
+    assert math.hypot(*(res0.pose[:2] - truth[:2])) > 0.2
+
+
 def _cast(start, end, x_sensor: float, step_deg: float = 0.5, max_range: float = 8.0) -> np.ndarray:
     """Points (robot frame) of a sensor at (x_sensor, 0) facing +x among the segments start -> end."""
     a = np.radians(np.arange(-90.0, 90.0 + step_deg / 2, step_deg))
@@ -422,3 +452,30 @@ def test_a_far_jump_must_explain_the_way_there_unless_the_scans_paused(clean_run
     loc.set_params(off)
     loc._pause_t = None
     assert loc._explains_the_way_there(true + np.array((0.0, 4.0, 0.0)))  # 0: not checked
+
+
+def test_a_bare_scanner_that_starts_in_a_plain_corridor_keeps_its_error_inside_3_sigma():
+    """A bare scanner that starts moving at 0.3 m/s down a plain corridor (nothing across it in
+    view): the scans cannot tell it moves, and the estimate stands still. The error along grows
+    with time, one unknown velocity's worth per second, so the reported std-dev along must grow as
+    fast: with a random walk (scan by scan independent errors) it grows with the square root of the
+    time and the truth leaves 3 sigma after 2.5 s; here it stays inside for all of 4 s."""
+    from vecloc.vmap import VectorMap
+
+    segs = np.array([[-100.0, -1.0, 100.0, -1.0], [100.0, 1.0, -100.0, 1.0]])  # free side between
+    vm = VectorMap.from_segments(segs)
+    a = np.radians(np.linspace(-90.0, 90.0, 361))
+    rng = np.random.default_rng(5)
+    loc = Localizer(vm, LocalizerParams(), init_pose=(0.0, 0.0, 0.0))
+    inside = []
+    for k in range(41):
+        t = 0.1 * k
+        truth = (0.3 * t, 0.0, 0.0)
+        r, _ = raycast(truth, a, segs, 8.0)
+        r = r + rng.normal(0.0, 0.01, r.size)
+        res = loc.step(Scan(t, a, np.where(np.isfinite(r), r, np.nan), max_range_m=8.0))
+        err = res.pose[0] - truth[0]
+        inside.append(abs(err) <= 3.0 * math.sqrt(res.cov[0, 0]))
+        assert abs(res.pose[1]) < 0.02  # across the walls it is fixed
+    assert abs(err) > 0.8  # the scans could not tell it moved
+    assert all(inside)

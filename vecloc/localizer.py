@@ -466,6 +466,80 @@ def _heading_offsets(vectors: ScanVectors, var_theta: float, mp: MatchingParams,
     return np.array([0.0, peak]), left
 
 
+@nb.njit(cache=True)
+def _shift_peak(p_map, sx, sy, ux, uy, cand, m_start, m_dir, m_len, spread, kernel, min_cos):
+    """The shift along (ux, uy) in [-spread, spread] [m] on which the most scan points (map frame, the
+    sensor at (sx, sy)) land on candidate map vectors across that direction (normal within
+    acos(min_cos) of it) facing the sensor: a kernel vote of every point / map vector pair. Walls
+    along the direction score every shift alike and do not vote. Returns the peak and its votes."""
+    n_bins = 2 * math.ceil(spread / (kernel / 2.0)) + 1
+    res = 2.0 * spread / (n_bins - 1)
+    votes = np.zeros(n_bins)
+    for p in range(cand.shape[0]):
+        j = cand[p]
+        dx, dy = m_dir[j, 0], m_dir[j, 1]
+        nx, ny = -dy, dx  # the free side is on the vector's left
+        nu = nx * ux + ny * uy
+        if abs(nu) < min_cos:
+            continue
+        ax, ay = m_start[j, 0], m_start[j, 1]
+        for i in range(p_map.shape[0]):
+            s = -((p_map[i, 0] - ax) * nx + (p_map[i, 1] - ay) * ny) / nu
+            if abs(s) > spread + 2.0 * kernel:
+                continue
+            t = (p_map[i, 0] + s * ux - ax) * dx + (p_map[i, 1] + s * uy - ay) * dy
+            if t < -kernel or t > m_len[j] + kernel:
+                continue
+            if (sx + s * ux - ax) * nx + (sy + s * uy - ay) * ny <= 0.0:
+                continue  # the sensor there would be behind the wall
+            lo = max(0, int((s - 2.0 * kernel + spread) / res))
+            hi = min(n_bins - 1, int((s + 2.0 * kernel + spread) / res) + 1)
+            for b in range(lo, hi + 1):
+                v = (-spread + b * res - s) / (2.0 * kernel)
+                if v * v < 1.0:
+                    votes[b] += (1.0 - v * v) ** 2  # biweight kernel, zero beyond 2 kernels
+    best = 0
+    for b in range(n_bins):
+        if votes[b] > votes[best]:
+            best = b
+    return -spread + best * res, votes[best]
+
+
+def _position_offsets(points, cov_pred, mp: MatchingParams, ep: EstimationParams, pose_pred, mm, cand):
+    """Position hypotheses about the prediction along the major axis of its uncertainty: the shifts
+    [m], the axis, and the covariance each is matched with.
+
+    While gate_sigma std-devs along that axis stay within two distance gates, one hypothesis with a
+    gate widened by them suffices. Beyond that (a bare scanner that drove down a plain corridor and
+    stood still: the scans could not tell), one wide gate pairs the scan's walls with the nearest
+    map walls, often the wrong ones: the shift on which the scan's points and the map's walls across
+    the axis agree best (a vote within the uncertainty, at most ``matching.position_search_cap_m``)
+    becomes a second hypothesis, matched with a gate as tight as one distance gate (the prediction
+    keeps its wide one: the search only adds an alternative, which must explain more of the scan).
+    """
+    k = mp.gate_sigma
+    u = _major_axis(cov_pred)
+    if k <= 0 or mp.position_search_cap_m <= 0 or points.shape[0] < max(ep.along_min_points, 1):
+        return _ZERO_OFFSET, u, cov_pred
+    var_u = _max_var_xy(cov_pred)
+    step = mp.max_distance_m
+    if k * math.sqrt(var_u) <= 2.0 * step:
+        return _ZERO_OFFSET, u, cov_pred
+    spread = min(k * math.sqrt(var_u), mp.position_search_cap_m)
+    pts = points[:: max(1, points.shape[0] // (2 * _POINT_PAIRS_MAX))]
+    p_map = np.ascontiguousarray(_to_map(pts, pose_pred))
+    peak, votes = _shift_peak(
+        p_map, float(pose_pred[0]), float(pose_pred[1]), float(u[0]), float(u[1]), cand, mm.start_xy,
+        mm.unit_directions, mm.lengths_m, spread, step / 2.0, float(ep.along_min_cos),
+    )  # fmt: skip
+    if abs(peak) < step / 2.0 or votes < ep.along_min_points:
+        return _ZERO_OFFSET, u, cov_pred  # nothing across the axis says otherwise: the one wide gate
+    left = (step / 2.0) ** 2 / k**2
+    cov_h = np.asarray(cov_pred, np.float64).copy()
+    cov_h[:2, :2] -= (var_u - left) * np.outer(u, u)
+    return np.array([0.0, peak]), u, cov_h
+
+
 def _points_estimate(points, pose_pred, cov_pred, mm, cand, params: LocalizerParams) -> PoseEstimate | None:
     """Steps 2-3 with the scan's points instead of its vectors: each point paired with the nearest
     map vector facing the sensor (a first gate grown with the predicted uncertainty, then
@@ -941,23 +1015,37 @@ def process_scan(
     # the one whose estimate explains the most of the scan wins
     best: tuple[float, Matches, PoseEstimate | None] | None = None
     offsets, var_theta_left = _heading_offsets(vectors, var_theta, mp, pose_pred, mm, cand)
+    shifts, u_shift, cov_h = (
+        _position_offsets(points, cov_pred, mp, ep, pose_pred, mm, cand)
+        if len(vectors)
+        else (_ZERO_OFFSET, None, cov_pred)
+    )
+    n_hyp = len(offsets) * len(shifts)
     stride = max(1, points.shape[0] // _HEALTH_POINTS)
     for dth in offsets:
-        pose_h = pose_pred + np.array([0.0, 0.0, dth])
-        m_h, est_h = _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta_left, mp, ep)
-        score = -1.0
-        if est_h is not None and est_h.ok:
-            # how much of the whole scan the map explains there: a turned hypothesis must beat the
-            # prediction's heading by the tolerance, and parallel pairs alone (a corridor) are too easily clutter
-            score = 1.0 if len(offsets) == 1 else explained_fraction_in(points[::stride], est_h.pose, mm, box, dist_m)
-            if dth != 0.0:
-                score -= params.tracking.explain_tolerance
-                if est_h.singular:
-                    score = -1.0
-        if best is None or score > best[0]:
-            best = (score, m_h, est_h)
-        if score >= 1.0 - params.tracking.explain_tolerance:
-            break  # a turned hypothesis would have to explain more than the whole scan to win
+        for ds in shifts:
+            pose_h = pose_pred + np.array([0.0, 0.0, dth])
+            if ds != 0.0:
+                pose_h[:2] += ds * u_shift
+            # the prediction keeps its one wide gate; a shifted hypothesis is matched tightly
+            cov_m = cov_pred if ds == 0.0 else cov_h
+            m_h, est_h = _associate(vectors, w, pose_h, mm, cand, max_angle, cov_m, var_theta_left, mp, ep)
+            score = -1.0
+            if est_h is not None and est_h.ok:
+                # how much of the whole scan the map explains there: a turned or shifted hypothesis must
+                # beat the prediction by the tolerance, and parallel pairs alone (a corridor) are too
+                # easily clutter
+                score = 1.0 if n_hyp == 1 else explained_fraction_in(points[::stride], est_h.pose, mm, box, dist_m)
+                if dth != 0.0 or ds != 0.0:
+                    score -= params.tracking.explain_tolerance
+                    if est_h.singular:
+                        score = -1.0
+            if best is None or score > best[0]:
+                best = (score, m_h, est_h)
+            if score >= 1.0 - params.tracking.explain_tolerance:
+                break  # another hypothesis would have to explain more than the whole scan to win
+        if best is not None and best[0] >= 1.0 - params.tracking.explain_tolerance:
+            break
     assert best is not None
     _, matches, est = best
     t2 = time.perf_counter()
@@ -1154,6 +1242,10 @@ class Localizer:
         self._last_scan: _LastScan | None = None  # the last scan's surfaces and view, for scan-to-scan matching
         self._extracted: tuple[Scan, np.ndarray, ScanVectors] | None = None  # step 1 of the scan in progress
         self._twists = _Twists(128)  # (t, body velocity) without odometry
+        # without odometry: when the scans last measured the motion in every direction (None: not
+        # since the start), and whether they did for the scan in progress
+        self._motion_seen_t: float | None = None
+        self._motion_full = False
         self._unmatched_since: float | None = None  # since when the map has corrected no scan
         self._lo_ref: _Reference | None = None  # laser odometry's reference scan
         self._relocalizer = relocalizer
@@ -1194,6 +1286,7 @@ class Localizer:
         self._lo_ref = None
         self._unmatched_since = None
         self._twists.clear()
+        self._motion_seen_t = None
         self._jumped = True  # the pose was set, not moved: no velocity from it
 
     def start_global(self) -> None:
@@ -1233,9 +1326,14 @@ class Localizer:
             delta = se2_exp((tw[0] * dt, tw[1] * dt, tw[2] * dt))
         pose, f, q = _motion_parts(self.pose, delta, mp)
         cov = _propagated(self.cov, f, q)  # predict()'s, less the motion's own noise below
-        # the velocity itself is uncertain: the noise grows with time, moving or not
-        # (the same std-dev along and across: round, whatever the heading)
-        v_xy = (mp.no_odom_speed_sigma_mps * dt) ** 2
+        # the velocity itself is uncertain: the noise grows with time, moving or not (the same
+        # std-dev along and across: round, whatever the heading). While the scans do not measure the
+        # motion in every direction (a plain corridor), the velocity's error along it stays the same
+        # from scan to scan: the position's std-dev grows with the time since they last did, not
+        # with its square root (scan by scan independent errors)
+        since = self._last_t - (self._motion_seen_t if self._motion_seen_t is not None else self._last_t)
+        since = max(since, 0.0)
+        v_xy = mp.no_odom_speed_sigma_mps**2 * ((since + dt) ** 2 - since**2)
         q_v = np.diag([v_xy, v_xy, (mp.no_odom_turn_sigma_radps * dt) ** 2])
         return pose, cov - q, q + q_v
 
@@ -1290,6 +1388,8 @@ class Localizer:
         pose, q, d = _fuse(pose_cv, q_cv, est.pose, est.cov + floor, est.observable)
         if ep.gate_sigma > 0 and d > ep.gate_sigma:
             pose, q = pose_cv, q_cv
+        elif est.observable.shape[0] == 3:
+            self._motion_full = True
         return self._along_between_scans(points, pose, q, last_scan, open_=est.observable.shape[0] < 3)
 
     def _along_between_scans(self, points, pose, q, last_scan, *, open_: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -1322,6 +1422,7 @@ class Localizer:
         fused, q2, d = _fuse(pose, q, target, r, obs)
         if self.params.estimation.gate_sigma > 0 and d > self.params.estimation.gate_sigma:
             return pose, q
+        self._motion_full = True
         return fused, q2
 
     def _remember_points(self, points, pose) -> None:
@@ -1414,6 +1515,7 @@ class Localizer:
         pause = self.params.tracking.relocalize_pause_s
         if prev_t is not None and float(scan.t) - prev_t > pause:
             self._pause_t = float(scan.t)
+        self._motion_full = False
         pose_pred, cov_pred = self.predict_for(scan)
         done = self._extracted
         self._extracted = None
@@ -1446,6 +1548,10 @@ class Localizer:
             if np.isfinite(src).all() and np.isfinite(prev_pose).all():
                 inc = se2_log(relative(prev_pose, src))
                 self._twists.append(float(scan.t), np.asarray(inc) / (float(scan.t) - prev_t))
+                if res.status is Status.OK or self._motion_full:
+                    self._motion_seen_t = float(scan.t)
+        if scan.odom_pose is None and self._motion_seen_t is None and prev_t is None:
+            self._motion_seen_t = float(scan.t)  # the velocity is unknown from the first scan on
         if self._odom_now is not None:
             self._last_odom = self._odom_now
         return res

@@ -177,6 +177,15 @@ class MatchingParams(_Validated):
     max_angle_cap_rad: float = _p(
         0.7, "rad", 0.0, 1.5, "largest direction gate however uncertain the predicted heading is", 0.01
     )
+    position_search_cap_m: float = _p(
+        3.0,
+        "m",
+        0.0,
+        20.0,
+        "beyond two distance gates of position uncertainty (gate_sigma std-devs along its major axis), the position "
+        "along that axis is searched (hypotheses) instead of one wide gate, up to this far either way (0: never)",
+        0.1,
+    )
 
 
 @dataclass(frozen=True)
