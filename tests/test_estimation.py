@@ -211,3 +211,48 @@ def test_the_quartic_without_real_roots_in_the_interval_has_none():
     for r in ([1j, -1j, 2j, -2j], [2.0, -3.0, 1j, -1j]):
         c = np.real(np.poly(r))
         assert _quartic_roots_in(c[1], c[2], c[3], c[4], -1.0, 1.0, out) == 0
+
+
+def test_a_reference_vectors_end_point_errors_are_in_the_covariance():
+    """Scan-to-scan matching pairs scan vectors with another scan's vectors, whose end points are as
+    noisy as the sensor. In a corridor (two long walls along x) with one short vector at 12 deg,
+    only that vector fixes x, and its direction is poorly known: the covariance reported with the
+    reference's end-point variances matches the (robust) spread of the estimate over noisy references;
+    without them (the map's model: only the line's offset) it is several times too small."""
+    from vecloc.estimation import NO_END_VAR, _prepare, _solve
+
+    rng = np.random.default_rng(3)
+    ang = math.radians(12.0)
+    short_a = np.array([2.0, 0.5])
+    short_b = short_a + 0.25 * np.array([math.cos(ang), math.sin(ang)])
+    # the reference: the walls y = -1 (free side up) and y = +1 (free side down), and the short vector
+    m_start = np.array([[-4.0, -1.0], [4.0, 1.0], short_a])
+    m_end = np.array([[4.0, -1.0], [-4.0, 1.0], short_b])
+    s_start, s_end = m_start.copy(), m_end.copy()  # the scan: the same, from the same pose
+    sig = 0.01
+    tiny = np.tile(np.eye(2) * 1e-10, (3, 1, 1))
+    w = np.array([1.0, 1.0, 1.0])
+    idx = np.arange(3)
+    nvar = np.full((3, 2), sig**2)
+    pose = np.zeros(3)
+
+    def solve(m_s, m_e, end_var):
+        rel, nrm, rho, ww, pcov, tt, ev = _prepare(pose, s_start, s_end, tiny, tiny, w, idx, m_s, m_e, idx, end_var)
+        out = _solve(rel, nrm, rho, ww, pcov, 1e-6, 0.0, tt, ev)
+        return np.array(out[:3]), out[3]
+
+    est = []
+    for _ in range(400):
+        m_s, m_e = m_start.copy(), m_end.copy()
+        for arr in (m_s, m_e):
+            d = m_end - m_start
+            n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
+            arr += n * rng.normal(0.0, sig, (3, 1))
+        est.append(solve(m_s, m_e, nvar)[0])
+    x = np.array(est)[:, 0]
+    spread = (1.4826 * np.median(np.abs(x - np.median(x)))) ** 2  # robust: a few solves are far off
+    _, cov_with = solve(m_start, m_end, nvar)
+    _, cov_without = solve(m_start, m_end, NO_END_VAR)
+    assert 0.6 < cov_with[0, 0] / spread < 1.6
+    assert cov_without[0, 0] < 0.2 * spread
+    assert np.all(np.linalg.eigvalsh(cov_with - cov_without) > -1e-12)

@@ -136,9 +136,15 @@ def _quartic_roots_in(c3, c2, c1, c0, lo, hi, out):
 
 
 @nb.njit(cache=True)
-def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
+def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var, tt, end_var):
     """rel: (N, 2, 2) end points relative to p0; nrm: (N, 2) map unit normals; rho: (N,) map
-    offsets relative to p0; w: (N,) weights; pcov: (N, 2, 2, 2) end-point covariances."""
+    offsets relative to p0; w: (N,) weights; pcov: (N, 2, 2, 2) end-point covariances.
+
+    ``map_var`` [m^2]: the variance of every map line's offset (the whole line moved). ``end_var``
+    (N, 2) [m^2], or (0, 2) for none: the variances across the map vector of its own two end points,
+    independent (a reference that is itself a scan vector, its direction as uncertain as its
+    points); ``tt`` (N, 2): where along the map vector (0 at its start, 1 at its end) each scan end
+    point lies, which weighs the two."""
     n_pairs = rel.shape[0]
     a = np.zeros((2, 2))
     b = np.zeros((2, 2))
@@ -282,6 +288,7 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
         wk = w[k]
         ss = 0.0
         g2 = 0.0  # the third component of the sum of the two end points' Jacobians
+        j2s = np.zeros(2)
         for j in range(2):
             x = rel[k, j, 0]
             y = rel[k, j, 1]
@@ -294,6 +301,7 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
             j1 = ny
             j2 = -nx * ry + ny * rx
             g2 += j2
+            j2s[j] = j2
             jv = (j0, j1, j2)
             for i1 in range(3):
                 for i2 in range(3):
@@ -329,6 +337,19 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
         for i1 in range(3):
             for i2 in range(3):
                 sig_m[i1, i2] += map_var * gv[i1] * gv[i2]
+        if end_var.shape[0] > 0:
+            # the map vector's end points a and b, each off across it: the line at a scan end point
+            # a fraction t along moves by (1 - t) of a's error and t of b's
+            for e in range(2):
+                ve = end_var[k, e]
+                if not ve > 0.0:
+                    continue
+                f0 = (1.0 - tt[k, 0]) if e == 0 else tt[k, 0]
+                f1 = (1.0 - tt[k, 1]) if e == 0 else tt[k, 1]
+                ge = (-2.0 * wk * (f0 + f1) * nx, -2.0 * wk * (f0 + f1) * ny, -2.0 * wk * (f0 * j2s[0] + f1 * j2s[1]))
+                for i1 in range(3):
+                    for i2 in range(3):
+                        sig_m[i1, i2] += ve * ge[i1] * ge[i2]
         res_rms[k] = math.sqrt(ss / 2.0)
         e_tot += w[k] * ss
         w_tot += 2.0 * w[k]
@@ -349,9 +370,11 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var):
 
 
 @nb.njit(cache=True)
-def _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, scan_idx, m_start, m_end, map_idx):
+def _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, scan_idx, m_start, m_end, map_idx, m_end_var):
     """Pairs from robot-frame scan vectors placed at ``pose``: rel (N,2,2) about the pose's
-    position, map normals (N,2), offsets rho (N,), covariances (N,2,2,2) in the map frame."""
+    position, map normals (N,2), offsets rho (N,), covariances (N,2,2,2) in the map frame, and for
+    :func:`_solve`'s ``end_var`` the map vectors' end-point variances ``m_end_var`` (M, 2) of the
+    pairs with the scan end points' places along them (both (0, 2) when ``m_end_var`` is)."""
     n = scan_idx.shape[0]
     c = math.cos(pose[2])
     s = math.sin(pose[2])
@@ -385,7 +408,26 @@ def _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, scan_idx, m_start, m_e
             pcov[k, j, 0, 1] = a00 * s + a01 * c
             pcov[k, j, 1, 0] = a10 * c - a11 * s
             pcov[k, j, 1, 1] = a10 * s + a11 * c
-    return rel, nrm, rho, w, pcov
+    n_e = n if m_end_var.shape[0] > 0 else 0
+    tt = np.zeros((n_e, 2))
+    end_var = np.zeros((n_e, 2))
+    for k in range(n_e):
+        m = map_idx[k]
+        dx = m_end[m, 0] - m_start[m, 0]
+        dy = m_end[m, 1] - m_start[m, 1]
+        l2 = dx * dx + dy * dy
+        end_var[k, 0] = m_end_var[m, 0]
+        end_var[k, 1] = m_end_var[m, 1]
+        for j in range(2):
+            px = pose[0] + rel[k, j, 0] - m_start[m, 0]
+            py = pose[1] + rel[k, j, 1] - m_start[m, 1]
+            tt[k, j] = (px * dx + py * dy) / l2
+    return rel, nrm, rho, w, pcov, tt, end_var
+
+
+#: no per-end-point map variances (a map: its error is the line's offset, ``map_sigma_m``)
+NO_END_VAR = np.zeros((0, 2))
+NO_END_VAR.flags.writeable = False
 
 
 _OBS_FULL = np.eye(3)
@@ -413,7 +455,7 @@ def estimate_pairs(
     params: EstimationParams,
 ) -> PoseEstimate:
     """:func:`estimate_pose` for robot-frame scan vectors placed at ``pose_pred`` (the localizer's path)."""
-    rel, nrm, rho, w, pcov = _prepare(
+    rel, nrm, rho, w, pcov, tt, end_var = _prepare(
         pose_pred,
         vectors.start_xy,
         vectors.end_xy,
@@ -424,8 +466,10 @@ def estimate_pairs(
         vm.start_xy,
         vm.end_xy,
         map_index,
+        NO_END_VAR,
     )
-    return _result(pose_pred, _solve(rel, nrm, rho, w, pcov, params.singular_ratio, params.map_sigma_m**2))
+    sol = _solve(rel, nrm, rho, w, pcov, params.singular_ratio, params.map_sigma_m**2, tt, end_var)
+    return _result(pose_pred, sol)
 
 
 def estimate_pose(
@@ -477,7 +521,7 @@ def estimate_pose(
     pcov[:, 0] = start_cov
     pcov[:, 1] = end_cov
     w = np.ascontiguousarray(weights, np.float64)
-    out = _solve(rel, nrm, rho, w, pcov, p.singular_ratio, p.map_sigma_m**2)
+    out = _solve(rel, nrm, rho, w, pcov, p.singular_ratio, p.map_sigma_m**2, NO_END_VAR, NO_END_VAR)
     return _result(np.array([x0, y0, th0]), out)
 
 

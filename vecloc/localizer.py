@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from vecloc.errors import EstimationError
-from vecloc.estimation import PoseEstimate, _prepare, _result, _solve, estimate_pose
+from vecloc.estimation import NO_END_VAR, PoseEstimate, _prepare, _result, _solve, estimate_pose
 from vecloc.extraction import ScanVectors, extract_vectors
 from vecloc.geometry import compose, interpolate_pose, motion_novelty, relative, se2_exp, se2_log, wrap_angle
 from vecloc.matching import Matches, _match, candidate_box, explained_fraction_in, match_points
@@ -875,9 +875,9 @@ def _nonzero_pairs(out_map, out_d2):
 
 
 @nb.njit(cache=True)
-def _solve_at(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var):
-    rel, nrm, rho, w, pcov = _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi)
-    return _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var)
+def _solve_at(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var, m_ev):
+    rel, nrm, rho, w, pcov, tt, ev = _prepare(pose, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, m_ev)
+    return _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var, tt, ev)
 
 
 @nb.njit(cache=True)
@@ -896,7 +896,7 @@ def _solved_ok(sol) -> bool:
 @nb.njit(cache=True)
 def _associate_nb(
     pose_h, s_start, s_end, s_scov, s_ecov, w_all, cand, m_start, m_end, m_dir, max_angle, max_d2, cov_xy,
-    var_theta, k2, cap_d2, refine_angle, refine_d2, min_matches, singular_ratio, map_var, max_residual,
+    var_theta, k2, cap_d2, refine_angle, refine_d2, min_matches, singular_ratio, map_var, max_residual, m_ev,
 ):  # fmt: skip
     """:func:`_associate` in one compiled call (the same steps, in the same order)."""
     n_s = s_start.shape[0]
@@ -909,7 +909,7 @@ def _associate_nb(
     if si.shape[0] < max(min_matches, 1):
         none = (0.0, 0.0, 0.0, np.zeros((3, 3)), False, 1.0, 0.0, np.zeros(0), 0.0, 0, 0.0)
         return False, si, mi, d2, base, none
-    sol = _solve_at(base, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var)
+    sol = _solve_at(base, s_start, s_end, s_scov, s_ecov, w_all, si, m_start, m_end, mi, singular_ratio, map_var, m_ev)
     ok = _solved_ok(sol)
     if ok and refine_d2 > 0.0:
         est_pose = _pose_after(base, sol)
@@ -918,7 +918,7 @@ def _associate_nb(
         si2, mi2, d22 = _nonzero_pairs(out_map, out_d2)
         if si2.shape[0] >= min_matches:
             sol2 = _solve_at(est_pose, s_start, s_end, s_scov, s_ecov, w_all, si2, m_start, m_end, mi2, singular_ratio,
-                             map_var)  # fmt: skip
+                             map_var, m_ev)  # fmt: skip
             if _solved_ok(sol2):
                 sol, si, mi, d2, base = sol2, si2, mi2, d22, est_pose
     if ok:
@@ -930,7 +930,7 @@ def _associate_nb(
             mi3 = mi[keep]
             d23 = d2[keep]
             sol3 = _solve_at(est_pose, s_start, s_end, s_scov, s_ecov, w_all, si3, m_start, m_end, mi3, singular_ratio,
-                             map_var)  # fmt: skip
+                             map_var, m_ev)  # fmt: skip
             if _solved_ok(sol3):
                 sol, si, mi, d2, base = sol3, si3, mi3, d23, est_pose
     return True, si, mi, d2, base, sol
@@ -953,6 +953,7 @@ def _associate(vectors, w, pose_h, mm, cand, max_angle, cov_pred, var_theta, mp:
         mp.max_distance_m**2, np.asarray(cov_pred[:2, :2], np.float64), float(var_theta), mp.gate_sigma**2, cap**2,
         float(mp.max_angle_rad), mp.refine_distance_m**2 if mp.refine_distance_m > 0 else 0.0, int(ep.min_matches),
         float(ep.singular_ratio), ep.map_sigma_m**2, float(ep.max_residual_m),
+        getattr(mm, "end_normal_var", NO_END_VAR),
     )  # fmt: skip
     matches = Matches(si, mi, d2, n_cand)
     if not found:
@@ -1120,7 +1121,20 @@ def process_scan(
 @functools.lru_cache(maxsize=8)
 def _scan_match_params(ep: EstimationParams, range_sigma_m: float) -> EstimationParams:
     """Step 3's parameters for scan-to-scan matching: the other scan's vectors are as good as the sensor."""
-    return dataclasses.replace(ep, map_sigma_m=range_sigma_m)
+    return dataclasses.replace(ep, map_sigma_m=0.0)
+
+
+def _end_normal_var(v: ScanVectors) -> np.ndarray:
+    """(M, 2) [m^2]: the variance of each scan vector's start and end point across the vector: a
+    scan vector used as the reference of another scan's (scan-to-scan matching) is a line only as
+    well known as its end points, and a short one's direction is poorly known."""
+    d = v.end_xy - v.start_xy
+    ln = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-300)
+    n = np.stack([-d[:, 1] / ln, d[:, 0] / ln], axis=1)
+    out = np.empty((len(ln), 2))
+    out[:, 0] = np.einsum("ki,kij,kj->k", n, v.start_cov, n)
+    out[:, 1] = np.einsum("ki,kij,kj->k", n, v.end_cov, n)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -1129,6 +1143,8 @@ class _Segments:
 
     start_xy: np.ndarray
     end_xy: np.ndarray
+    #: (M, 2) [m^2] each segment's start and end point variance across it (see estimation._solve)
+    end_normal_var: np.ndarray = dataclasses.field(default_factory=lambda: NO_END_VAR)
 
     @functools.cached_property
     def lengths_m(self) -> np.ndarray:
@@ -1356,7 +1372,9 @@ class Localizer:
         self._extracted = (scan, points, vectors)
         if len(vectors) < ep.min_matches:
             return pose_cv, q_cv
-        segs = _Segments(_to_map(prev_v.start_xy, prev_pose), _to_map(prev_v.end_xy, prev_pose))
+        segs = _Segments(
+            _to_map(prev_v.start_xy, prev_pose), _to_map(prev_v.end_xy, prev_pose), _end_normal_var(prev_v)
+        )
         cand = np.arange(len(prev_v), dtype=np.int64)
         ep_s = _scan_match_params(ep, sp.range_sigma_m)
         w = _weights(vectors, ep.min_sigma_m)
