@@ -288,7 +288,8 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var, tt, end_var):
         wk = w[k]
         ss = 0.0
         g2 = 0.0  # the third component of the sum of the two end points' Jacobians
-        j2s = np.zeros(2)
+        j2_0 = 0.0  # each end point's alone (for end_var)
+        j2_1 = 0.0
         for j in range(2):
             x = rel[k, j, 0]
             y = rel[k, j, 1]
@@ -301,7 +302,10 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var, tt, end_var):
             j1 = ny
             j2 = -nx * ry + ny * rx
             g2 += j2
-            j2s[j] = j2
+            if j == 0:
+                j2_0 = j2
+            else:
+                j2_1 = j2
             jv = (j0, j1, j2)
             for i1 in range(3):
                 for i2 in range(3):
@@ -346,7 +350,11 @@ def _solve(rel, nrm, rho, w, pcov, singular_ratio, map_var, tt, end_var):
                     continue
                 f0 = (1.0 - tt[k, 0]) if e == 0 else tt[k, 0]
                 f1 = (1.0 - tt[k, 1]) if e == 0 else tt[k, 1]
-                ge = (-2.0 * wk * (f0 + f1) * nx, -2.0 * wk * (f0 + f1) * ny, -2.0 * wk * (f0 * j2s[0] + f1 * j2s[1]))
+                ge = (
+                    -2.0 * wk * (f0 + f1) * nx,
+                    -2.0 * wk * (f0 + f1) * ny,
+                    -2.0 * wk * (f0 * j2_0 + f1 * j2_1),
+                )
                 for i1 in range(3):
                     for i2 in range(3):
                         sig_m[i1, i2] += ve * ge[i1] * ge[i2]

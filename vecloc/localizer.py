@@ -1023,30 +1023,27 @@ def process_scan(
     )
     n_hyp = len(offsets) * len(shifts)
     stride = max(1, points.shape[0] // _HEALTH_POINTS)
-    for dth in offsets:
-        for ds in shifts:
-            pose_h = pose_pred + np.array([0.0, 0.0, dth])
-            if ds != 0.0:
-                pose_h[:2] += ds * u_shift
-            # the prediction keeps its one wide gate; a shifted hypothesis is matched tightly
-            cov_m = cov_pred if ds == 0.0 else cov_h
-            m_h, est_h = _associate(vectors, w, pose_h, mm, cand, max_angle, cov_m, var_theta_left, mp, ep)
-            score = -1.0
-            if est_h is not None and est_h.ok:
-                # how much of the whole scan the map explains there: a turned or shifted hypothesis must
-                # beat the prediction by the tolerance, and parallel pairs alone (a corridor) are too
-                # easily clutter
-                score = 1.0 if n_hyp == 1 else explained_fraction_in(points[::stride], est_h.pose, mm, box, dist_m)
-                if dth != 0.0 or ds != 0.0:
-                    score -= params.tracking.explain_tolerance
-                    if est_h.singular:
-                        score = -1.0
-            if best is None or score > best[0]:
-                best = (score, m_h, est_h)
-            if score >= 1.0 - params.tracking.explain_tolerance:
-                break  # another hypothesis would have to explain more than the whole scan to win
-        if best is not None and best[0] >= 1.0 - params.tracking.explain_tolerance:
-            break
+    for dth, ds in itertools.product(offsets, shifts):
+        pose_h = pose_pred + np.array([0.0, 0.0, dth])
+        if ds != 0.0:
+            pose_h[:2] += ds * u_shift
+        # the prediction keeps its one wide gate; a shifted hypothesis is matched tightly
+        cov_m = cov_pred if ds == 0.0 else cov_h
+        m_h, est_h = _associate(vectors, w, pose_h, mm, cand, max_angle, cov_m, var_theta_left, mp, ep)
+        score = -1.0
+        if est_h is not None and est_h.ok:
+            # how much of the whole scan the map explains there: a turned or shifted hypothesis must
+            # beat the prediction by the tolerance, and parallel pairs alone (a corridor) are too
+            # easily clutter
+            score = 1.0 if n_hyp == 1 else explained_fraction_in(points[::stride], est_h.pose, mm, box, dist_m)
+            if dth != 0.0 or ds != 0.0:
+                score -= params.tracking.explain_tolerance
+                if est_h.singular:
+                    score = -1.0
+        if best is None or score > best[0]:
+            best = (score, m_h, est_h)
+        if score >= 1.0 - params.tracking.explain_tolerance:
+            break  # another hypothesis would have to explain more than the whole scan to win
     assert best is not None
     _, matches, est = best
     t2 = time.perf_counter()
@@ -1119,8 +1116,9 @@ def process_scan(
 
 
 @functools.lru_cache(maxsize=8)
-def _scan_match_params(ep: EstimationParams, range_sigma_m: float) -> EstimationParams:
-    """Step 3's parameters for scan-to-scan matching: the other scan's vectors are as good as the sensor."""
+def _scan_match_params(ep: EstimationParams) -> EstimationParams:
+    """Step 3's parameters for scan-to-scan matching: the other scan's vectors carry their error in
+    their end points (``_Segments.end_normal_var``), not as a map line's offset."""
     return dataclasses.replace(ep, map_sigma_m=0.0)
 
 
@@ -1376,7 +1374,7 @@ class Localizer:
             _to_map(prev_v.start_xy, prev_pose), _to_map(prev_v.end_xy, prev_pose), _end_normal_var(prev_v)
         )
         cand = np.arange(len(prev_v), dtype=np.int64)
-        ep_s = _scan_match_params(ep, sp.range_sigma_m)
+        ep_s = _scan_match_params(ep)
         w = _weights(vectors, ep.min_sigma_m)
         max_angle, var_theta, _ = _gates(q_cv, mp)
         offsets, var_left = _heading_offsets(vectors, var_theta, mp, pose_cv, segs, cand)
